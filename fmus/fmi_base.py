@@ -56,6 +56,17 @@ UNIT_DEFINITIONS: dict[str, tuple[dict[str, str], dict[str, float]]] = {
 }
 
 
+def _getter(names_by_vr: dict, key: tuple, cast):
+    """``getter(obj) -> list`` of the attributes named for the value references ``key``, or None
+    if one of them is not in ``names_by_vr`` (not of that type)."""
+    try:
+        names = [names_by_vr[vr] for vr in key]
+    except KeyError:
+        return None
+    get = operator.attrgetter(*names) if len(names) > 1 else (lambda obj, n=names[0]: (getattr(obj, n),))
+    return lambda obj: list(map(cast, get(obj)))
+
+
 class ComponentSlave(Fmi2Slave):
     """Base of the project's pythonfmu slaves (abstract: no ``do_step`` of its own)."""
 
@@ -144,26 +155,32 @@ class ComponentSlave(Fmi2Slave):
     # value; with ~30 outputs read every step that is most of the FMI overhead. These
     # read and write the attributes by name through functions built once per tuple of
     # value references (a host asks for the same tuple at every step).
-    def _tables(self) -> tuple[dict, dict, dict]:
+    def _tables(self) -> tuple[dict, dict, dict, dict, dict]:
         tables = self.__dict__.get("_vr_tables")
         if tables is None:
             real = {vr: v.name for vr, v in self.vars.items() if isinstance(v, Real)}
-            tables = (real, {}, {})
+            integer = {vr: v.name for vr, v in self.vars.items() if isinstance(v, Integer)}
+            tables = (real, {}, {}, integer, {})
             self.__dict__["_vr_tables"] = tables
         return tables
 
     def get_real(self, vrs: list[int]) -> list[float]:
+        return self._get(vrs, 0, float) or super().get_real(vrs)  # pythonfmu raises for a non-Real
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        return self._get(vrs, 3, int) or super().get_integer(vrs)  # pythonfmu raises for a non-Integer
+
+    def _get(self, vrs: list[int], table: int, cast) -> list | None:
+        """The values through a getter cached per tuple of references; None if one is of another type."""
         tables = self.__dict__.get("_vr_tables") or self._tables()
         key = tuple(vrs)
-        getter = tables[1].get(key)
+        getters = tables[table + 1]
+        getter = getters.get(key)
         if getter is None:
-            real = tables[0]
-            try:
-                names = [real[vr] for vr in key]
-            except KeyError:
-                return super().get_real(vrs)  # raises pythonfmu's TypeError for a non-Real reference
-            get = operator.attrgetter(*names) if len(names) > 1 else (lambda obj, n=names[0]: (getattr(obj, n),))
-            getter = tables[1][key] = lambda obj, get=get: list(map(float, get(obj)))
+            getter = _getter(tables[table], key, cast)
+            if getter is None:
+                return None
+            getters[key] = getter
         return getter(self)
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:

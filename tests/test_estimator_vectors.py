@@ -9,9 +9,9 @@ import pytest
 
 from fmus.attitude import (euler123_to_quaternion, quaternion_multiply, quaternion_to_dcm, rotation_vector_between)
 from fmus.errors import ParameterError
-from fmus.estimator.ekf import AttitudeFilter, FilterConfig, VectorModel
+from fmus.estimator.ekf import AttitudeFilter, FilterConfig, VectorModel, _inverse_spd4
 from fmus.estimator.measurements import (DEFAULT_M_REF, euler_from_accmag, field_azimuth, heading_jacobian,
-                                         triad_euler, vector_measurement_and_jacobian, vector_pair_model,
+                                         heading_mode_model, triad_euler, vector_measurement_and_jacobian, vector_pair_model,
                                          vectors_measurement, vectors_measurement_jacobian)
 
 DEG = math.pi / 180.0
@@ -60,6 +60,38 @@ def test_fast_pair_model_equals_the_general_one():
         h2, H2 = vector_measurement_and_jacobian(q, r)
         np.testing.assert_allclose(h, np.r_[h1, h2], rtol=0, atol=1e-15)
         np.testing.assert_allclose(np.reshape(H, (6, 4)), np.vstack((H1, H2)), rtol=0, atol=1e-14)
+
+
+def test_heading_mode_model_is_bit_for_bit_the_separate_functions():
+    """The one-pass model of the ``heading`` mode gives exactly the numbers of the functions it replaces."""
+    rng = np.random.default_rng(5)
+    for q in _attitudes(300, 5):
+        q = tuple((q * rng.uniform(0.5, 2.0)).tolist())  # also off the unit sphere
+        r = rng.standard_normal(3)
+        r = tuple((r / np.linalg.norm(r)).tolist())
+        m = tuple(rng.standard_normal(3).tolist())
+        h_acc, H_acc, h_mag, azimuth, H_psi = heading_mode_model(q, r, m)
+        h, H = vector_pair_model(q, r)
+        assert h_acc == h[:3] and h_mag == h[3:] and H_acc == H[:12]
+        assert azimuth == field_azimuth(q, m) and list(H_psi) == heading_jacobian(q)
+
+
+def test_cholesky_inverse_of_the_innovation_covariance():
+    """4x4 inverse and ``r^T S^-1 r`` against numpy over twelve decades; not positive definite -> None."""
+    rng = np.random.default_rng(6)
+    worst = 0.0
+    for _ in range(500):
+        A = rng.standard_normal((4, 4))
+        S = (A @ A.T + 1e-2 * np.eye(4)) * 10.0 ** rng.uniform(-10, 2)
+        r = rng.standard_normal(4) * 1e-3
+        inv, nis = _inverse_spd4(S.tolist(), r.tolist())
+        ref = np.linalg.inv(S)
+        worst = max(worst, float(np.abs(np.reshape(inv, (4, 4)) - ref).max() / np.abs(ref).max()),
+                    abs(nis - r @ ref @ r) / (r @ ref @ r))
+    assert worst < 1e-10
+    for bad in (np.diag([1.0, 1.0, 1.0, 0.0]), np.diag([1.0, -1.0, 1.0, 1.0]), np.diag([1.0, 1.0, 1.0, math.nan]),
+                np.diag([1.0, 1.0, 1.0, math.inf]), np.ones((4, 4))):
+        assert _inverse_spd4(bad.tolist(), [1.0, 1.0, 1.0, 1.0]) is None
 
 
 @pytest.mark.parametrize("axis, expected", [((0, 0, 1), 1.0), ((1, 0, 0), 0.0), ((0, 1, 0), 0.0)],
@@ -143,7 +175,12 @@ def test_bad_vector_samples_are_skipped_and_counted():
     filt = AttitudeFilter(FilterConfig.from_tuning("FKEq", "recorded"), vectors=VectorModel())
     assert not filt.update_vectors_sample((math.nan, 0.0, -1.0), (1.0, 0.0, 0.0))
     assert not filt.update_vectors_sample((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
-    assert filt.counters.skipped_updates == 2 and filt.residual == (0.0, 0.0, 0.0)
+    # norms that underflow to 0 or overflow to inf carry no direction either
+    assert not filt.update_vectors_sample((1e-200, 0.0, 0.0), (1.0, 0.0, 0.0))
+    assert not filt.update_vectors_sample((0.0, 0.0, -1.0), (1e200, 1e200, 0.0))
+    assert not filt.update_vectors_sample((0.0, 0.0, -1.0), (math.inf, 0.0, 0.0))
+    assert filt.counters.skipped_updates == 5 and filt.residual == (0.0, 0.0, 0.0)
+    assert filt.update_vectors_sample((0.0, 0.0, -1.0), (1.0, 0.0, 0.0))
 
 
 # -- the FMU through fmpy --------------------------------------------------------------------------

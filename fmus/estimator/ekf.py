@@ -79,7 +79,7 @@ import numpy as np
 from ..attitude import euler123_to_quaternion, wrap_angle
 from ..errors import ParameterError, require_choice, require_finite
 from .measurements import (DEFAULT_M_REF, MAG_MODES, euler_measurement_and_jacobian, euler_residual_from_vectors,
-                           field_azimuth, heading_jacobian, vector_pair_model)
+                           field_azimuth, heading_jacobian, heading_mode_model, vector_pair_model)
 from .tunings import TuningSigmas, tuning_sigmas
 
 __all__ = [
@@ -371,6 +371,59 @@ def _inverse_spd3(S: np.ndarray) -> tuple[np.ndarray, bool]:
     return np.array([[A, B, C], [B, D, E], [C, E, F]]), True
 
 
+def _inverse_spd4(S: list, r) -> tuple[tuple, float] | None:
+    """Inverse (flat, row-major, 16) of a symmetric 4x4 matrix by Cholesky, and ``r^T S^-1 r``.
+
+    ``S`` is a nested list (the lower triangle is read); None when a pivot is not positive
+    or not finite, i.e. ``S`` is not positive definite. ``S = L L^T``, ``M = L^-1``,
+    ``S^-1 = M^T M`` and ``r^T S^-1 r = |M r|^2``; in floats, cheaper than numpy's inverse
+    for one small matrix.
+    """
+    (a11, _, _, _), (a21, a22, _, _), (a31, a32, a33, _), (a41, a42, a43, a44) = S
+    if not a11 > 0.0:
+        return None
+    l11 = math.sqrt(a11)
+    l21, l31, l41 = a21 / l11, a31 / l11, a41 / l11
+    d = a22 - l21 * l21
+    if not d > 0.0:
+        return None
+    l22 = math.sqrt(d)
+    l32, l42 = (a32 - l31 * l21) / l22, (a42 - l41 * l21) / l22
+    d = a33 - l31 * l31 - l32 * l32
+    if not d > 0.0:
+        return None
+    l33 = math.sqrt(d)
+    l43 = (a43 - l41 * l31 - l42 * l32) / l33
+    d = a44 - l41 * l41 - l42 * l42 - l43 * l43
+    if not (d > 0.0 and math.isfinite(d)):
+        return None
+    l44 = math.sqrt(d)
+    m11, m22, m33, m44 = 1.0 / l11, 1.0 / l22, 1.0 / l33, 1.0 / l44
+    m21 = -l21 * m11 * m22
+    m32 = -l32 * m22 * m33
+    m43 = -l43 * m33 * m44
+    m31 = -(l31 * m11 + l32 * m21) * m33
+    m42 = -(l42 * m22 + l43 * m32) * m44
+    m41 = -(l41 * m11 + l42 * m21 + l43 * m31) * m44
+    s11 = m11 * m11 + m21 * m21 + m31 * m31 + m41 * m41
+    s21 = m21 * m22 + m31 * m32 + m41 * m42
+    s31 = m31 * m33 + m41 * m43
+    s41 = m41 * m44
+    s22 = m22 * m22 + m32 * m32 + m42 * m42
+    s32 = m32 * m33 + m42 * m43
+    s42 = m42 * m44
+    s33 = m33 * m33 + m43 * m43
+    s43 = m43 * m44
+    s44 = m44 * m44
+    r1, r2, r3, r4 = r
+    z1 = m11 * r1
+    z2 = m21 * r1 + m22 * r2
+    z3 = m31 * r1 + m32 * r2 + m33 * r3
+    z4 = m41 * r1 + m42 * r2 + m43 * r3 + m44 * r4
+    return ((s11, s21, s31, s41, s21, s22, s32, s42, s31, s32, s33, s43, s41, s42, s43, s44),
+            z1 * z1 + z2 * z2 + z3 * z3 + z4 * z4)
+
+
 class FilterOutputs(NamedTuple):
     """What the filter shows at one sample (the FMU's outputs).
 
@@ -471,8 +524,7 @@ class AttitudeFilter:
         self._declination = self.vectors.declination
         self._heading_only = self.vectors.mag_mode == "heading"
         sa2, sm2 = config.R_sigma[0] ** 2, config.R_sigma[2] ** 2
-        Rd = np.array((sa2, sa2, sa2, sm2) if self._heading_only else (sa2, sa2, sa2, sm2, sm2, sm2))
-        self._R_vectors = (Rd, np.diag(Rd))
+        self._R_vector_sigmas2 = (sa2, sm2)  # accelerometer and magnetometer variances (before weighting)
         self._acc_weight = self.vectors.acc_norm_weight
         self._mag_weight = self.vectors.mag_dev_weight
         self._mag_alpha = 1.0 / self.vectors.mag_dev_samples
@@ -501,22 +553,22 @@ class AttitudeFilter:
         self._S = tuple(v for row in config.S_g for v in row)
         self.P = np.diag(np.square(np.array(config.P0_sigma)))
         self._R = np.diag(np.square(np.array(config.R_sigma)))
+        self._R_diag = np.square(np.array(config.R_sigma))
         qvar = np.square(np.array(config.Q_sigma))
         self._qvar_gyro = qvar[:3] if self._bias_state else None
         self._qvar_quat = None if self._bias_state else qvar
         self._qvar_bias = qvar[3:] if self._bias_state else None
         self._density = config.q_noise == "density"
         self._joseph = config.joseph
-        self._eye = np.eye(n)
-        self._eye4 = np.eye(4)
+        self._T = np.eye(n)  # blockdiag(N, I3) of the last update
         self._Phi = np.eye(n)
-        self._Qd_cache: tuple[float, np.ndarray | None] = (-1.0, None)
+        # (scale, FKEq's Qd or FKEqb's propagation buffers) for the last step scale
+        self._Qd_cache: tuple[float, object] = (-1.0, None)
         self._residual = (0.0, 0.0, 0.0)
         self._residual_args = None
         self.vector_residual = (0.0,) * 6
         self.heading_residual = 0.0
         self.nis = math.nan
-        self.S = None
         self._last_gyro = (0.0, 0.0, 0.0)
         self.w_corrected = self.corrected_rate(self._last_gyro)
         self.counters = _Counters()
@@ -581,6 +633,9 @@ class AttitudeFilter:
     @property
     def transition_matrix(self) -> np.ndarray:
         """``Phi`` of the last propagation (4x4 or 7x7; identity before the first)."""
+        if self._bias_state:
+            cached = self._Qd_cache[1]
+            return np.eye(7) if cached is None else cached[0][:, :7].copy()
         return self._Phi.copy()
 
     def corrected_rate(self, gyro) -> tuple[float, float, float]:
@@ -653,22 +708,26 @@ class AttitudeFilter:
             # Xi(q_k+1) rows: [eta, -e3, e2], [e3, eta, -e1], [-e2, e1, eta], [-e1, -e2, -e3];
             # Psi = -0.5 Xi M, written with h = -0.5 e, he = -0.5 eta
             h1, h2, h3, h4 = -0.5 * e1, -0.5 * e2, -0.5 * e3, -0.5 * eta
-            Phi = self._Phi
-            Phi[:4] = np.array((
+            # P+ = Phi P Phi^T + G Q G^T as one product [Phi G] blockdiag(P, Q) [Phi G]^T, with
+            # G = [Xi(q+); 0 I3] and Q = blockdiag(0.25 s q_gyro, s q_bias): two matrix products
+            # instead of five (numpy's per-call cost dominates at this size)
+            M, W = self._propagation_buffers(dt if self._density else 1.0)
+            M[:4, :10] = np.array((
                 c, sz, -sy, sx,
                 h4 * m11 - h3 * m21 + h2 * m31, h4 * m12 - h3 * m22 + h2 * m32, h4 * m13 - h3 * m23 + h2 * m33,
+                eta, -e3, e2,
                 -sz, c, sx, sy,
                 h3 * m11 + h4 * m21 - h1 * m31, h3 * m12 + h4 * m22 - h1 * m32, h3 * m13 + h4 * m23 - h1 * m33,
+                e3, eta, -e1,
                 sy, -sx, c, sz,
                 -h2 * m11 + h1 * m21 + h4 * m31, -h2 * m12 + h1 * m22 + h4 * m32, -h2 * m13 + h1 * m23 + h4 * m33,
+                -e2, e1, eta,
                 -sx, -sy, -sz, c,
                 -h1 * m11 - h2 * m21 - h3 * m31, -h1 * m12 - h2 * m22 - h3 * m32, -h1 * m13 - h2 * m23 - h3 * m33,
-            )).reshape(4, 7)
-            P = dot(dot(Phi, self.P), Phi.T)
-            scale = dt if self._density else 1.0
-            Xi = np.array((eta, -e3, e2, e3, eta, -e1, -e2, e1, eta, -e1, -e2, -e3)).reshape(4, 3)
-            P[:4, :4] += dot(Xi * (0.25 * scale * self._qvar_gyro), Xi.T)
-            P[4:, 4:] += self._bias_Qd(scale)
+                -e1, -e2, -e3,
+            )).reshape(4, 10)
+            W[:7, :7] = self.P
+            P = dot(dot(M, W), M.T)
         else:
             Phi = np.array((c, sz, -sy, sx, -sz, c, sx, sy, sy, -sx, c, sz, -sx, -sy, -sz, c)).reshape(4, 4)
             self._Phi = Phi
@@ -683,12 +742,18 @@ class AttitudeFilter:
             self._Qd_cache = (scale, Qd)
         return Qd
 
-    def _bias_Qd(self, scale: float) -> np.ndarray:
-        cached_scale, Qd = self._Qd_cache
+    def _propagation_buffers(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """FKEqb's ``[Phi G]`` (7x13) and ``blockdiag(P, Q)`` (13x13), ``Q`` set for ``scale``."""
+        cached_scale, buffers = self._Qd_cache
         if cached_scale != scale:
-            Qd = np.diag(self._qvar_bias * scale)
-            self._Qd_cache = (scale, Qd)
-        return Qd
+            M = np.zeros((7, 13))
+            M[4:, 4:7] = np.eye(3)
+            M[4:, 10:] = np.eye(3)
+            W = np.zeros((13, 13))
+            W[7:, 7:] = np.diag(np.concatenate((0.25 * scale * self._qvar_gyro, scale * self._qvar_bias)))
+            buffers = (M, W)
+            self._Qd_cache = (scale, buffers)
+        return buffers
 
     def measurement_update(self, y, t: float | None = None) -> tuple[float, float, float]:
         """Update with a measurement of the three Euler angles (2.34-2.36), then renormalise.
@@ -725,9 +790,8 @@ class AttitudeFilter:
                                   "is not positive definite")
         K = dot(PHt, Sinv)
         r = np.array(res)
-        self._correct(K, H, PHt, dot(K, r).tolist(), lambda TK: dot(dot(TK, self._R), TK.T), t)
+        self._correct(K, H, dot(K, r).tolist(), self._R_diag, t, PHt)
         self.residual = res
-        self.S = S
         self.nis = float(dot(r, dot(Sinv, r)))
         self._check_covariance(t, "measurement update")
         return res
@@ -765,23 +829,30 @@ class AttitudeFilter:
         nm = math.sqrt(mx * mx + my * my + mz * mz)
         if not (nf > 0.0 and nm > 0.0):
             raise ValueError("the vectors measurement needs non-zero accelerometer and magnetometer readings")
+        self._vector_update(fx, fy, fz, mx, my, mz, nf, nm, t)
+        return self.residual if angles else (0.0, 0.0, 0.0)
+
+    def _vector_update(self, fx: float, fy: float, fz: float, mx: float, my: float, mz: float,
+                       nf: float, nm: float, t: float | None) -> None:
+        """:meth:`vector_update` on checked readings (``nf``, ``nm`` their norms, > 0)."""
         q0 = self._q
-        h, Hf = vector_pair_model(q0, self._r2)
-        ya = (fx / nf - h[0], fy / nf - h[1], fz / nf - h[2])
-        ym = (mx / nm - h[3], my / nm - h[4], mz / nm - h[5])
-        psi_res = wrap_angle(self._declination - field_azimuth(q0, (mx, my, mz)))
-        if self._heading_only:
-            H = np.array(Hf[:12] + tuple(heading_jacobian(q0))).reshape(4, 4)
-            r = np.array(ya + (psi_res,))
+        heading = self._heading_only
+        if heading:
+            ha, Ha, hm, azimuth, Hpsi = heading_mode_model(q0, self._r2, (mx, my, mz))
+            H = np.array(Ha + Hpsi).reshape(4, 4)
+            psi_res = wrap_angle(self._declination - azimuth)
         else:
+            h, Hf = vector_pair_model(q0, self._r2)
+            ha, hm = h[:3], h[3:]
             H = np.array(Hf).reshape(6, 4)
-            r = np.array(ya + ym)
-        Rd, Rm = self._R_vectors
+            psi_res = wrap_angle(self._declination - field_azimuth(q0, (mx, my, mz)))
+        ya = (fx / nf - ha[0], fy / nf - ha[1], fz / nf - ha[2])
+        ym = (mx / nm - hm[0], my / nm - hm[1], mz / nm - hm[2])
+        r = ya + (psi_res,) if heading else ya + ym
+        ra, rm = self._R_vector_sigmas2
         if self._acc_weight > 0.0:
             dev = self._acc_weight * (nf - 1.0)
-            Rd = Rd.copy()
-            Rd[:3] += dev * dev
-            Rm = np.diag(Rd)
+            ra += dev * dev
         if self._mag_weight > 0.0:
             e1, e2, e3, eta = q0
             # down component of the field's direction in NED through the prior: third row of C^T
@@ -792,36 +863,51 @@ class AttitudeFilter:
             dn = dn0 + a * (nm / self._m_ref_norm - 1.0 - dn0)
             dd = dd0 + a * (math.asin(max(-1.0, min(1.0, md))) - self._dip_ref - dd0)
             self.mag_deviation = (dn, dd)
-            dev2 = self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
-            Rd = Rd.copy()
-            Rd[3:] += dev2
-            Rm = np.diag(Rd)
+            rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
         dot = np.dot
-        P = self.P
-        PHt = dot(P[:, :4], H.T)
-        S = dot(H, PHt[:4]) + Rm
-        try:
-            Sinv = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            Sinv = None
-        if Sinv is None or not (math.isfinite(Sinv.sum()) and min(Sinv.diagonal().tolist()) > 0.0):
-            raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
+        PHt = dot(self.P[:, :4], H.T)
+        S = dot(H, PHt[:4])
+        if heading:
+            Sl = S.tolist()
+            Sl[0][0] += ra
+            Sl[1][1] += ra
+            Sl[2][2] += ra
+            Sl[3][3] += rm
+            inverse = _inverse_spd4(Sl, r)
+            if inverse is None:
+                raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
+            Sinv = np.array(inverse[0]).reshape(4, 4)
+            self.nis = inverse[1]
+            Rd = np.array((ra, ra, ra, rm))
+        else:
+            Rd = np.array((ra, ra, ra, rm, rm, rm))
+            S += np.diag(Rd)
+            try:
+                Sinv = np.linalg.inv(S)
+            except np.linalg.LinAlgError:
+                Sinv = None
+            if Sinv is None or not (math.isfinite(Sinv.sum()) and min(Sinv.diagonal().tolist()) > 0.0):
+                raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
+            rv = np.array(r)
+            self.nis = float(dot(rv, dot(Sinv, rv)))
         K = dot(PHt, Sinv)
-        self._correct(K, H, PHt, dot(K, r).tolist(), lambda TK: dot(TK * Rd, TK.T), t)
+        self._correct(K, H, dot(K, r).tolist(), Rd, t, PHt)
         self._residual_args = (q0, (fx, fy, fz), (mx, my, mz), self.vectors.m_ref)
         self.vector_residual = ya + ym
         self.heading_residual = psi_res
-        self.S = S
-        self.nis = float(dot(r, dot(Sinv, r)))
         self._check_covariance(t, "measurement update")
-        return self.residual if angles else (0.0, 0.0, 0.0)
 
     def update_vectors_sample(self, f_body, m_body, t: float | None = None) -> bool:
         """:meth:`vector_update` if both readings are present, finite and non-zero; else a skipped update."""
         if f_body is not None and m_body is not None:
-            v = [float(x) for x in f_body] + [float(x) for x in m_body]
-            if all(math.isfinite(x) for x in v) and any(v[:3]) and any(v[3:]):
-                self.vector_update(v[:3], v[3:], t, angles=False)
+            fx, fy, fz = f_body
+            mx, my, mz = m_body
+            fx, fy, fz, mx, my, mz = float(fx), float(fy), float(fz), float(mx), float(my), float(mz)
+            nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+            nm = math.sqrt(mx * mx + my * my + mz * mz)
+            # finite norms imply finite components (a NaN or an infinity propagates into them)
+            if 0.0 < nf < math.inf and 0.0 < nm < math.inf:
+                self._vector_update(fx, fy, fz, mx, my, mz, nf, nm, t)
                 self.counters.last_update_skipped = False
                 return True
         self.counters.skipped_updates += 1
@@ -840,18 +926,18 @@ class AttitudeFilter:
         ``P`` is set): :attr:`residual` computes the angles when read and
         :func:`euler_and_sigma` the rest, so the FMU pays only for what its host reads.
         """
-        updated = self.update_vectors_sample(f_body, m_body, t)
-        out = self.outputs(gyro, not lazy, not lazy)
+        self.update_vectors_sample(f_body, m_body, t)
+        out = self.outputs(gyro, not lazy, not lazy)  # update_made from the counters just set
         self.propagate(self.usable_gyro(gyro), dt, t)
-        return out._replace(update_made=updated)
+        return out
 
-    def _correct(self, K: np.ndarray, H_q: np.ndarray, PHt: np.ndarray, dx: list, gain_noise, t) -> None:
+    def _correct(self, K: np.ndarray, H_q: np.ndarray, dx: list, R_diag: np.ndarray, t, PHt: np.ndarray) -> None:
         """Apply an update ``x+ = x- + dx`` (``dx = K r``), renormalise ``q`` and update ``P``.
 
-        ``H_q`` is the quaternion block of the measurement Jacobian and ``gain_noise(TK)``
-        returns ``TK R TK^T``. The renormalisation Jacobian ``N = (I4 - q q^T)/|q|`` is folded
-        into the update: ``P+ = T A P- A^T T^T + T K R K^T T^T`` with ``T = blockdiag(N, I3)``
-        and ``A = I - K H`` (Joseph form), or ``T (P- - K H P-) T^T`` (short form).
+        ``H_q`` is the quaternion block of the measurement Jacobian, ``R_diag`` the diagonal
+        of ``R`` and ``PHt = P- H^T``. The renormalisation Jacobian ``N = (I4 - q q^T)/|q|`` is
+        folded into the update: ``P+ = A P- A^T + T K R K^T T^T`` with ``T = blockdiag(N, I3)``
+        and ``A = T (I - K H)`` (Joseph form), or ``T (P- - K H P-) T^T`` (short form).
         """
         dot = np.dot
         q0 = self._q
@@ -863,23 +949,25 @@ class AttitudeFilter:
         if not (norm > 0.0 and math.isfinite(norm)):
             raise CovarianceError(f"{_when(t)}the updated quaternion has norm {norm}")
         inv = 1.0 / norm
-        q = [e1 * inv, e2 * inv, e3 * inv, eta * inv]
-        self._q = q
-        qa = np.array(q)
-        N = (self._eye4 - np.outer(qa, qa)) * inv
-        TK = K.copy()
-        TK[:4] = dot(N, K[:4])
+        q1, q2, q3, q4 = e1 * inv, e2 * inv, e3 * inv, eta * inv
+        self._q = [q1, q2, q3, q4]
+        # N in floats: cheaper than the outer product and its numpy temporaries
+        n12, n13, n14 = -q1 * q2 * inv, -q1 * q3 * inv, -q1 * q4 * inv
+        n23, n24, n34 = -q2 * q3 * inv, -q2 * q4 * inv, -q3 * q4 * inv
+        T = self._T
+        T[:4, :4] = np.array(((1.0 - q1 * q1) * inv, n12, n13, n14,
+                              n12, (1.0 - q2 * q2) * inv, n23, n24,
+                              n13, n23, (1.0 - q3 * q3) * inv, n34,
+                              n14, n24, n34, (1.0 - q4 * q4) * inv)).reshape(4, 4)
         P = self.P
         if self._joseph:
-            A = self._eye.copy()
-            A[:4, :4] = N
+            TK = dot(T, K)
+            A = T.copy()
             A[:, :4] -= dot(TK, H_q)
-            P = dot(dot(A, P), A.T) + gain_noise(TK)
+            self.P = dot(dot(A, P), A.T) + dot(TK * R_diag, TK.T)
         else:
             P = P - dot(K, PHt.T)
-            P[:4, :] = dot(N, P[:4, :])
-            P[:, :4] = dot(P[:, :4], N)
-        self.P = P
+            self.P = dot(dot(T, P), T.T)
 
     def _check_covariance(self, t: float | None, where: str) -> None:
         P = self.P
@@ -913,10 +1001,10 @@ class AttitudeFilter:
             The estimate ``x(t|t)`` with its sigmas and residual, and the corrected rate
             used to propagate to ``t + dt``.
         """
-        updated = self.update_sample(y, t)
-        out = self.outputs(gyro, True, not lazy)
+        self.update_sample(y, t)
+        out = self.outputs(gyro, True, not lazy)  # update_made from the counters just set
         self.propagate(self.usable_gyro(gyro), dt, t)
-        return out._replace(update_made=updated)
+        return out
 
     def outputs(self, gyro, residual: bool = True, derived: bool = True) -> "FilterOutputs":
         """The current estimate as the FMU shows it (``gyro`` gives ``w_hat``; not counted).

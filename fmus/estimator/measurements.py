@@ -306,12 +306,9 @@ def vector_measurement_and_jacobian(q, r) -> tuple[tuple[float, float, float], l
     return (h1, h2, h3), H
 
 
-def vector_pair_model(q, r2) -> tuple[tuple, tuple]:
-    """Both directions in one pass, flat: ``h = (h1, h2)`` (6) and ``H`` (6x4, row-major, 24).
-
-    The same numbers as two calls of :func:`vector_measurement_and_jacobian` with
-    ``r1 = [0, 0, -1]`` and ``r2``, written out for speed (the filter calls it per sample).
-    """
+def _direction_terms(q, r2) -> tuple:
+    """What both vector models share: ``C(q) r / |q|^2`` for ``r1 = (0, 0, -1)`` and ``r2``, the
+    accelerometer rows of the Jacobian (12) and the intermediate terms of the field's rows."""
     e1, e2, e3, eta = q
     r1_, r2_, r3_ = r2
     n2 = e1 * e1 + e2 * e2 + e3 * e3 + eta * eta
@@ -330,15 +327,47 @@ def vector_pair_model(q, r2) -> tuple[tuple, tuple]:
     t1, t2, t3, t4 = 2.0 * e1 * inv, 2.0 * e2 * inv, 2.0 * e3 * inv, 2.0 * eta * inv
     i2 = 2.0 * inv
     # J / 2 for r1 = (0, 0, -1): (e.r) I + e r^T - r e^T + eta [r x] and eta r - e x r,
-    # [r x] = [[0, 1, 0], [-1, 0, 0], [0, 0, 0]]
-    ja = ((-e3, eta, -e1, e2), (-eta, -e3, -e2, -e1), (e1, e2, -e3, -eta))
+    # [r x] = [[0, 1, 0], [-1, 0, 0], [0, 0, 0]]; row i of H is (J_i / 2) i2 - h_i t
+    H_acc = (-e3 * i2 - a1 * t1, eta * i2 - a1 * t2, -e1 * i2 - a1 * t3, e2 * i2 - a1 * t4,
+             -eta * i2 - a2 * t1, -e3 * i2 - a2 * t2, -e2 * i2 - a2 * t3, -e1 * i2 - a2 * t4,
+             e1 * i2 - a3 * t1, e2 * i2 - a3 * t2, -e3 * i2 - a3 * t3, -eta * i2 - a3 * t4)
+    return (a1, a2, a3), H_acc, (b1, b2, b3), (er, x1, x2, x3, t1, t2, t3, t4, i2)
+
+
+def vector_pair_model(q, r2) -> tuple[tuple, tuple]:
+    """Both directions in one pass, flat: ``h = (h1, h2)`` (6) and ``H`` (6x4, row-major, 24).
+
+    The same numbers as two calls of :func:`vector_measurement_and_jacobian` with
+    ``r1 = [0, 0, -1]`` and ``r2``, written out for speed (the filter calls it per sample).
+    """
+    e1, e2, e3, eta = q
+    r1_, r2_, r3_ = r2
+    h_acc, H_acc, h_mag, (er, x1, x2, x3, t1, t2, t3, t4, i2) = _direction_terms(q, r2)
     jb = ((er, e1 * r2_ - r1_ * e2 - eta * r3_, e1 * r3_ - r1_ * e3 + eta * r2_, eta * r1_ - x1),
           (e2 * r1_ - r2_ * e1 + eta * r3_, er, e2 * r3_ - r2_ * e3 - eta * r1_, eta * r2_ - x2),
           (e3 * r1_ - r3_ * e1 - eta * r2_, e3 * r2_ - r3_ * e2 + eta * r1_, er, eta * r3_ - x3))
-    H = []
-    for hi, row in zip((a1, a2, a3, b1, b2, b3), ja + jb):
+    H = list(H_acc)
+    for hi, row in zip(h_mag, jb):
         H += [row[0] * i2 - hi * t1, row[1] * i2 - hi * t2, row[2] * i2 - hi * t3, row[3] * i2 - hi * t4]
-    return (a1, a2, a3, b1, b2, b3), tuple(H)
+    return h_acc + h_mag, tuple(H)
+
+
+def heading_mode_model(q, r2, m_body) -> tuple:
+    """What the ``heading`` mode needs per sample, in one pass over ``q``.
+
+    Returns ``(h_acc, H_acc, h_mag, azimuth, H_psi)``: the predicted accelerometer direction
+    (3) and its Jacobian (3x4, row-major, 12), the predicted field direction (3, for the
+    residual output), the azimuth of ``m_body`` seen through ``q`` (rad) and the heading row
+    (4). Bit for bit the numbers of :func:`vector_pair_model` (its first three rows and its
+    field direction), :func:`field_azimuth` and :func:`heading_jacobian`, written once for
+    speed (the filter calls it per sample).
+    """
+    e1, e2, e3, eta = q
+    mx, my, mz = m_body
+    h_acc, H_acc, h_mag, _ = _direction_terms(q, r2)
+    # the heading row as heading_jacobian
+    j = 2.0 / (e1 * e1 + e2 * e2 + e3 * e3 + eta * eta)
+    return h_acc, H_acc, h_mag, _azimuth(e1, e2, e3, eta, mx, my, mz), ((-e2) * j, e1 * j, eta * j, -e3 * j)
 
 
 def vectors_measurement(q, m_ref=DEFAULT_M_REF) -> np.ndarray:
@@ -367,6 +396,10 @@ def field_azimuth(q, m_body) -> float:
     """
     e1, e2, e3, eta = (float(v) for v in q)
     mx, my, mz = (float(v) for v in m_body)
+    return _azimuth(e1, e2, e3, eta, mx, my, mz)
+
+
+def _azimuth(e1: float, e2: float, e3: float, eta: float, mx: float, my: float, mz: float) -> float:
     # first two rows of C^T (columns of C): C^T[0] = (c11, c21, c31), C^T[1] = (c12, c22, c32)
     c11 = eta * eta + e1 * e1 - e2 * e2 - e3 * e3
     c21 = 2.0 * (e1 * e2 - e3 * eta)

@@ -1,11 +1,12 @@
-"""Time the bench replay: a 200-s recording at 285.7 Hz through the player and estimator FMUs.
+"""Time the bench replay: a 200-s recording at 285.7 Hz through the estimator FMU, fed two ways.
 
 Run: ``.venv/bin/python benchmarks/bench_replay.py [RECORDING]``. Without an argument it
 replays BROAD trial 01 (199.3 s, 56 940 samples; Laidig et al. 2021, CC BY 4.0) if present,
 else a synthetic recording of 200 s at 2000/7 Hz (57 001 samples) from our own model. Prints
-the replay time (master + player and estimator FMUs with the bench's defaults: FKEqb, vectors,
-heading, gated, field-deviation weighting; the bench's recorded columns; instantiation
-included), the whole ``run_bench`` time (reading, self-alignment, replay, errors, results.csv;
+the replay time (master + estimator FMU with the bench's defaults: FKEqb, vectors, heading,
+gated, field-deviation weighting; the bench's recorded columns; instantiation included), fed
+by the master's signal table (the default) and by the RecordingPlayer FMU, the whole
+``run_bench`` time (reading, self-alignment, replay, errors, results.csv;
 no plots), and the core alone on the same data. Best of 3 (the machine is shared). The
 target is the replay under 5 s.
 """
@@ -16,6 +17,7 @@ import math
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from fmus.player.recording import read_recording, write_recording_csv
@@ -46,20 +48,26 @@ def main(argv=None) -> int:
         # build the FMUs first so that the figure is the replay, not the build
         from fmus.build import ensure_built
         ensure_built(Path(tmp) / "fmus", components=("player", "estimator"))
-        best = None
-        for _ in range(3):
-            out = run_bench(path, Path(tmp) / "out", options, fmu_dir=Path(tmp) / "fmus", plots=False)
-            s = out.summary
-            if best is None or s["replay_wall_time_s"] < best["replay_wall_time_s"]:
-                best = s
-    n = best["samples"]
-    print(f"{path.name}: {n} samples, {best['timing']['duration_s']:.1f} s at {best['timing']['sample_rate_hz']:.1f} Hz")
-    print(f"  replay (master, player + AttitudeEKF FMUs, {options.variant} {options.measurement} "
-          f"{options.mag_mode} {options.tuning}): {best['replay_wall_time_s']:.2f} s "
-          f"({best['replay_wall_time_s'] / n * 1e6:.0f} us/sample), best of 3")
-    print(f"  whole bench run (read, align, replay, errors, results.csv): {best['total_wall_time_s']:.2f} s")
+        best = {}
+        for _ in range(3):  # interleaved, so that both sources see the same machine
+            for source in ("table", "fmu"):
+                out = run_bench(path, Path(tmp) / "out", replace(options, source=source), fmu_dir=Path(tmp) / "fmus",
+                                plots=False)
+                s = out.summary
+                if source not in best or s["replay_wall_time_s"] < best[source]["replay_wall_time_s"]:
+                    best[source] = s
+    first = best["table"]
+    n = first["samples"]
+    print(f"{path.name}: {n} samples, {first['timing']['duration_s']:.1f} s at {first['timing']['sample_rate_hz']:.1f} Hz; "
+          f"estimator {options.variant} {options.measurement} {options.mag_mode} {options.tuning}; best of 3")
+    for source, label in (("table", "signal table -> AttitudeEKF FMU (the bench default)"),
+                          ("fmu", "RecordingPlayer FMU -> AttitudeEKF FMU")):
+        b = best[source]
+        print(f"  replay, {label}: {b['replay_wall_time_s']:.2f} s ({b['replay_wall_time_s'] / n * 1e6:.0f} us/sample); "
+              f"whole bench run (read, align, replay, errors, results.csv) {b['total_wall_time_s']:.2f} s")
     print(f"  core alone (no FMI): {core:.2f} s ({core / n * 1e6:.0f} us/sample)")
-    print(f"  target: replay < 5 s: {'met' if best['replay_wall_time_s'] < 5.0 else 'NOT met'}")
+    print(f"  target: replay < 5 s: {'met' if first['replay_wall_time_s'] < 5.0 else 'NOT met'} (default); "
+          f"{'met' if best['fmu']['replay_wall_time_s'] < 5.0 else 'NOT met'} (player FMU)")
     return 0
 
 

@@ -1,9 +1,13 @@
 """Bench mode: the attitude EKF on recorded IMU data, with self-alignment and accuracy measures.
 
-The master knows only FMUs: a recording is replayed by the ``RecordingPlayer`` FMU
-(:mod:`fmus.player`), whose gyro, accelerometer and magnetometer outputs feed the
-``AttitudeEKF`` FMU; both step on the recording's own sample period (Gauss-Seidel, player
-first, so the estimator's ``doStep(t_k)`` sees sample ``k``). Before the run the recording is
+The recording's gyro, accelerometer and magnetometer samples feed the ``AttitudeEKF`` FMU,
+stepped by the master on the recording's own sample period (Gauss-Seidel, the source
+first, so the estimator's ``doStep(t_k)`` sees sample ``k``). The source is, by default
+(``source="table"``), a signal table in the master (:meth:`orchestrator.master.System.add_table`,
+component ``recording``: no FMI calls for it), or (``source="fmu"``) the ``RecordingPlayer``
+FMU (:mod:`fmus.player`, component ``player``: every component an FMU, as another tool
+would run the replay); both show the same samples, so the estimates are the same bit for
+bit. Before the run the recording is
 read here too: for the self-alignment (:mod:`fmus.estimator.alignment`) that sets the
 estimator's initial attitude, bias and reference field, and afterwards for the error
 measures against its reference attitude.
@@ -63,6 +67,11 @@ class BenchError(ValueError):
     """A bench run that cannot be made (bad options, or a recording unusable for them)."""
 
 
+#: what feeds the estimator -> the component's name
+SOURCES = {"table": "recording", "fmu": "player"}
+_SENSOR_UNITS = {"gyro": "rad/s", "acc": "g", "mag": "nT"}
+
+
 @dataclass(frozen=True)
 class BenchOptions:
     """How a recording is processed.
@@ -89,6 +98,8 @@ class BenchOptions:
     record_all : bool
         Record every estimator output (slower: the Euler angles, sigmas and angle residuals
         are then computed at every sample).
+    source : str
+        ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     """
 
     # defaults: the one setting of docs/bench.md's table chosen for all three BROAD trials
@@ -108,8 +119,11 @@ class BenchOptions:
     min_still_s: float = 1.0
     max_still_s: Optional[float] = None
     record_all: bool = False
+    source: str = "table"
 
     def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise BenchError(f"source {self.source!r}: choose one of {', '.join(SOURCES)}")
         if self.measurement not in ("accmag", "vectors"):
             raise BenchError(f"measurement {self.measurement!r}: a recording has accelerometer and magnetometer "
                              "readings, choose accmag or vectors")
@@ -244,17 +258,33 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
     return p
 
 
-def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = None) -> System:
-    """Player -> estimator, the gyro, accelerometer and magnetometer connected."""
+def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = None, source: str = "fmu",
+                 rec: Optional[Recording] = None) -> System:
+    """Source -> estimator, the gyro, accelerometer and magnetometer connected.
+
+    ``source`` ``"fmu"``: the RecordingPlayer FMU reads ``recording`` (component ``player``);
+    ``"table"``: the samples of ``rec`` (read from ``recording`` if not given) as a signal
+    table (component ``recording``). Either passes missing samples (NaN) on: the estimator
+    holds the gyro or skips the update and counts them, so they are data, not a fault.
+    """
     from fmus.build import ensure_built
 
-    paths = ensure_built(fmu_dir, components=("player", "estimator"))
+    name = SOURCES[source]
+    paths = ensure_built(fmu_dir, components=("player", "estimator") if source == "fmu" else ("estimator",))
     system = System()
-    system.add_component("player", paths["player"], parameters={"path": str(Path(recording).resolve())})
+    if source == "fmu":
+        system.add_component(name, paths["player"], parameters={"path": str(Path(recording).resolve())},
+                             nonfinite_ok=True)
+    else:
+        rec = rec if rec is not None else read_recording(recording)
+        columns = {f"{sensor}_{axis}": getattr(rec, sensor)[:, i] for sensor in _SENSOR_UNITS
+                   for i, axis in enumerate(_AXES)}
+        system.add_table(name, rec.time, columns, units={c: _SENSOR_UNITS[c.split("_")[0]] for c in columns},
+                         nonfinite_ok=True, description=f"recording {Path(str(recording)).name}")
     system.add_component("estimator", paths["estimator"], parameters=parameters)
-    for sensor in ("gyro", "acc", "mag"):
+    for sensor in _SENSOR_UNITS:
         for axis in _AXES:
-            system.connect(f"player.{sensor}_{axis}", f"estimator.{sensor}_{axis}")
+            system.connect(f"{name}.{sensor}_{axis}", f"estimator.{sensor}_{axis}")
     return system
 
 
@@ -271,9 +301,10 @@ class BenchOutcome:
 
 
 def _recorded_outputs(options: BenchOptions) -> list[str]:
+    src = SOURCES[options.source]
     if options.record_all:
-        return ["player.*", "estimator.*"]
-    names = [f"player.{s}_{a}" for s in ("gyro", "acc", "mag") for a in _AXES]
+        return [f"{src}.*", "estimator.*"]
+    names = [f"{src}.{s}_{a}" for s in ("gyro", "acc", "mag") for a in _AXES]
     names += [f"estimator.q_hat_{i}" for i in range(1, 5)]
     names += [f"estimator.b_hat_{a}" for a in _AXES] + [f"estimator.w_hat_{a}" for a in _AXES]
     if options.measurement == "vectors":
@@ -281,7 +312,9 @@ def _recorded_outputs(options: BenchOptions) -> list[str]:
         names += ["estimator.res_heading"]
     else:
         names += ["estimator.res_phi", "estimator.res_theta", "estimator.res_psi"]
-    return names + ["estimator.update_skipped"]
+    # the skipped-update count comes from the estimator's counter at the end (result.final),
+    # not from a per-sample Integer column: one FMI call a sample less
+    return names
 
 
 def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_dir: Optional[Path] = None,
@@ -316,11 +349,11 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                          f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
     al, align_report = align_recording(rec, options)
     params = estimator_parameters(rec, options, al)
-    system = bench_system(Path(recording), params, fmu_dir)
+    system = bench_system(Path(recording), params, fmu_dir, options.source, rec)
     h = timing["period_s"]
     n = len(rec)
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
-                                    step=h, order=("player", "estimator"))
+                                    step=h, order=(SOURCES[options.source], "estimator"))
     prepared = time.perf_counter()
     result = simulate(system, sim_options, outputs=_recorded_outputs(options))
     replay_s = time.perf_counter() - prepared
@@ -339,10 +372,13 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "estimator": {k: params[k] for k in ("variant", "measurement", "tuning", "q_noise", "mag_mode",
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples")},
         "alignment": align_report,
-        "algorithm": "gauss-seidel, order player, estimator; step = the recording's period",
+        "algorithm": f"gauss-seidel, order {SOURCES[options.source]}, estimator; step = the recording's period",
+        "source": ("signal table in the master (component recording)" if options.source == "table"
+                   else "RecordingPlayer FMU (component player)"),
         "replay_wall_time_s": replay_s,
         "samples_per_second": n / replay_s if replay_s > 0 else None,
-        "skipped_updates": int(np.sum(columns["estimator.update_skipped"])),
+        "skipped_updates": int(result.final["estimator.skipped_updates"]),
+        "held_gyro_samples": int(result.final["estimator.held_gyro_samples"]),
     }
     if rec.q_ref is not None:
         q_true = ours_to_reference_quaternion(rec.q_ref, rec.frame, rec.quaternion)

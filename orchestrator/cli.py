@@ -272,7 +272,7 @@ def cmd_bench(args) -> int:
     options = BenchOptions(variant=args.variant, measurement=args.measurement, tuning=args.tuning,
                            q_noise=args.q_noise, mag_mode=args.mag_mode, mag_dev_weight=args.mag_dev_weight,
                            mag_dev_samples=args.mag_dev_samples, align=not args.no_align,
-                           record_all=args.record_all)
+                           record_all=args.record_all, source=args.source)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
     outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots)
     s = outcome.summary
@@ -287,6 +287,8 @@ def cmd_bench(args) -> int:
     if acc and acc.get("total_rmse_deg") is not None:
         print(f"RMSE over {acc['over']} [deg]: total {acc['total_rmse_deg']:.3f}, heading {acc['heading_rmse_deg']:.3f}, "
               f"inclination {acc['inclination_rmse_deg']:.3f}")
+    if s.get("skipped_updates") or s.get("held_gyro_samples"):
+        print(f"missing samples: {s['skipped_updates']} updates skipped, {s['held_gyro_samples']} gyro readings held")
     print(f"replay {s['replay_wall_time_s']:.2f} s ({s['samples_per_second']:.0f} samples/s), "
           f"total {s['total_wall_time_s']:.2f} s")
     if s.get("data_citation"):
@@ -362,6 +364,9 @@ def _parser() -> argparse.ArgumentParser:
     bn.add_argument("--no-align", action="store_true",
                     help="start from the recording's reference attitude instead of self-alignment")
     bn.add_argument("--record-all", action="store_true", help="record every estimator output (slower)")
+    bn.add_argument("--source", choices=("table", "fmu"), default=defaults.source,
+                    help="what feeds the estimator: a signal table in the master (default, faster) or the "
+                         "RecordingPlayer FMU (every component an FMU)")
     bn.add_argument("--out", type=Path, help="output folder (default out/bench-<recording name>)")
     bn.add_argument("--fmu-dir", type=Path, default=None, help="build folder of the FMUs")
     bn.add_argument("--no-plots", action="store_true")

@@ -12,6 +12,12 @@ The master knows FMUs and connections, not our models. Its parts follow libcosim
 * the **execution** (:func:`simulate`): the life cycle load, instantiate, set parameters,
   initialise, step, terminate, free, with every instance freed even when a run fails.
 
+Besides FMUs a system may hold **signal tables** (:meth:`System.add_table`): recorded
+signals shown as a component's Real outputs, sample and hold on the table's own time
+stamps, to drive FMUs from data (as fmpy's ``simulate_fmu(input=...)`` does) without an FMU
+and its per-step FMI calls. A table is data, not a model: it is connected, ordered and
+recorded like an FMU, but it is not written to SSP.
+
 Time on the communication grid is ``t_k = t0 + k h`` with integer ``k``.
 
 Gauss-Seidel execution order
@@ -60,6 +66,7 @@ The first row is ``t_0`` and the last is the stop time; a run has ``N + 1`` rows
 
 from __future__ import annotations
 
+import bisect
 import ctypes
 import math
 import shutil
@@ -76,7 +83,7 @@ from .errors import (AlgebraicLoopError, ConnectionError_, CosimError, FmuLoadEr
                      OrderError, StepError, UnknownComponentError, UnknownVariableError, suggest)
 from .results import CsvWriter
 
-__all__ = ["System", "Component", "Connection", "SimulationOptions", "SimulationResult", "simulate", "InstancePool",
+__all__ = ["System", "Component", "SignalTable", "Connection", "SimulationOptions", "SimulationResult", "simulate", "InstancePool",
            "derive_order", "check_order", "Observer", "ALGORITHMS"]
 
 PathLike = Union[str, Path]
@@ -192,12 +199,39 @@ class Component:
     record : str
         ``"auto"``, ``"after-step"`` or ``"before-step"``: when a Gauss-Seidel row reads
         this component (see the module docstring).
+    nonfinite_ok : bool
+        Its Real outputs may be NaN or infinite and are passed on as they are (a recording's
+        missing samples); the others' are refused when ``check_finite`` is on. Not written
+        to SSP.
     """
 
     name: str
     path: Path
     parameters: dict = field(default_factory=dict)
     record: str = "auto"
+    nonfinite_ok: bool = False
+
+
+@dataclass
+class SignalTable(Component):
+    """Recorded signals as the Real outputs of a component without an FMU (:meth:`System.add_table`).
+
+    ``doStep(t)`` shows the latest sample at or before ``t`` (within ``1e-9 |t|``), held until
+    the next step; before the first sample the first, after the last the last.
+
+    Attributes
+    ----------
+    time : ndarray (N,)
+        Strictly increasing time stamps in s.
+    values : ndarray (N, m)
+        One column per output, in the order of ``info.variables``.
+    info : _FmuInfo
+        The outputs as variables (``Real``, causality ``output``), as an FMU's would be.
+    """
+
+    time: Any = None
+    values: Any = None
+    info: Any = None
 
 
 @dataclass(frozen=True)
@@ -259,7 +293,7 @@ class System:
 
     # -- building ----------------------------------------------------------------------
     def add_component(self, name: str, path: PathLike, parameters: Optional[Mapping[str, Value]] = None,
-                      record: str = "auto") -> Component:
+                      record: str = "auto", nonfinite_ok: bool = False) -> Component:
         """Add an FMU instance.
 
         Parameters
@@ -272,6 +306,9 @@ class System:
             Start values by variable name.
         record : str
             ``"auto"``, ``"after-step"`` or ``"before-step"`` (Gauss-Seidel rows).
+        nonfinite_ok : bool
+            Pass its NaN or infinite Real outputs on instead of stopping the run (see
+            :class:`Component`).
 
         Raises
         ------
@@ -284,7 +321,7 @@ class System:
         if record not in _RECORD_MODES:
             raise ValueError(f"record={record!r} for component {name!r}: choose one of {', '.join(_RECORD_MODES)}")
         info = load_fmu_info(path, name)
-        comp = Component(name, info.path, {}, record)
+        comp = Component(name, info.path, {}, record, bool(nonfinite_ok))
         self.components[name] = comp
         try:
             for var, value in (parameters or {}).items():
@@ -292,6 +329,55 @@ class System:
         except Exception:
             del self.components[name]
             raise
+        return comp
+
+    def add_table(self, name: str, time, columns: Mapping[str, Any], units: Optional[Mapping[str, str]] = None,
+                  nonfinite_ok: bool = True, description: str = "") -> SignalTable:
+        """Add a signal table: ``columns`` as Real outputs sampled at ``time`` (see :class:`SignalTable`).
+
+        Parameters
+        ----------
+        name : str
+            Component name (no dots).
+        time : array_like (N,)
+            Strictly increasing, finite time stamps in s.
+        columns : mapping
+            Output name -> values (N,).
+        units : mapping, optional
+            Output name -> unit (checked against the inputs it is connected to).
+        nonfinite_ok : bool
+            Pass NaN or infinite samples on (missing samples of a recording; default) instead
+            of stopping the run at the first.
+        description : str
+            Shown as its model name in messages.
+
+        Raises
+        ------
+        ValueError
+            For a bad name, time stamps or column.
+        """
+        if not name or "." in name:
+            raise ValueError(f"component name {name!r} must be non-empty and contain no '.'")
+        if name in self.components:
+            raise ValueError(f"component {name!r} is already in the system")
+        t = np.asarray(time, dtype=float)
+        if t.ndim != 1 or len(t) == 0 or not np.isfinite(t).all() or np.any(np.diff(t) <= 0.0):
+            raise ValueError(f"table {name!r}: the time stamps must be a non-empty, finite, strictly increasing "
+                             "1-D sequence")
+        if not columns:
+            raise ValueError(f"table {name!r} has no columns")
+        units = dict(units or {})
+        variables, data = {}, []
+        for j, (col, values) in enumerate(columns.items()):
+            v = np.asarray(values, dtype=float)
+            if not col or "." in col or v.shape != t.shape:
+                raise ValueError(f"table {name!r}: column {col!r} must be named without '.' and have "
+                                 f"{len(t)} values (has shape {v.shape})")
+            variables[col] = _Variable(col, j, "Real", "output", "discrete", units.get(col), None, None)
+            data.append(v)
+        info = _FmuInfo(None, description or f"signal table {name}", "table", "", "", variables, None, None)
+        comp = SignalTable(name, None, {}, "auto", bool(nonfinite_ok), t, np.column_stack(data), info)
+        self.components[name] = comp
         return comp
 
     def set_parameter(self, name: str, value: Value) -> None:
@@ -308,6 +394,8 @@ class System:
     def replace_fmu(self, name: str, path: PathLike) -> None:
         """Swap a component's FMU; parameters and connections are checked again against the new one."""
         comp = self.component(name)
+        if isinstance(comp, SignalTable):
+            raise ValueError(f"component {name!r} is a signal table, not an FMU: remove it and add the FMU instead")
         info = load_fmu_info(path, name)
         for var, value in comp.parameters.items():
             _check_value(name, info.variable(name, var), value)
@@ -354,8 +442,9 @@ class System:
                                         component=name) from None
 
     def info(self, name: str) -> _FmuInfo:
-        """The model description of a component's FMU."""
-        return load_fmu_info(self.component(name).path, name)
+        """The model description of a component's FMU (a table's outputs for a :class:`SignalTable`)."""
+        comp = self.component(name)
+        return comp.info if isinstance(comp, SignalTable) else load_fmu_info(comp.path, name)
 
     def variable(self, name: str) -> _Variable:
         """A variable by ``"component.variable"``."""
@@ -389,7 +478,7 @@ class System:
     def check(self) -> None:
         """Check every component, parameter and connection again (e.g. after FMU files changed)."""
         for comp in self.components.values():
-            info = load_fmu_info(comp.path, comp.name)
+            info = self.info(comp.name)
             for var, value in comp.parameters.items():
                 _check_value(comp.name, info.variable(comp.name, var), value)
         for conn in self.connections:
@@ -671,6 +760,10 @@ class SimulationResult:
         Execution order used (Gauss-Seidel; initialisation order under Jacobi).
     options : SimulationOptions
     csv_path : Path or None
+    final : dict
+        ``component.variable`` -> value of every Real, Integer and Boolean output of every
+        component at the stop time (read once after the last step, recorded or not): the
+        counters and flags a caller wants once rather than as a column.
     """
 
     data: np.ndarray
@@ -679,6 +772,7 @@ class SimulationResult:
     order: list
     options: SimulationOptions
     csv_path: Optional[Path]
+    final: dict = field(default_factory=dict)
 
     @property
     def columns(self) -> list[str]:
@@ -887,6 +981,22 @@ class _Slave:
         if status > 1:
             raise self.fail(what, status, t)
 
+    def final_values(self, t: float) -> dict:
+        """Every Real, Integer and Boolean output, one raw get per type (after the run: the values of
+        the last row for a component recorded after its step, else after its last step)."""
+        out = {}
+        for type_ in _NUMERIC:
+            names = [v for v in self.info.variables.values() if v.causality == "output" and v.type == type_]
+            if not names:
+                continue
+            buf = _Buffer(type_, names)
+            status = self.get[type_](self.c, buf.vrs, buf.n, buf.values)
+            if status > 1:
+                raise self.fail(f"fmi2Get{type_}", status, t)
+            cast = bool if type_ == "Boolean" else (int if type_ == "Integer" else float)
+            out.update((name, cast(value)) for name, value in zip(buf.names, buf.values))
+        return out
+
     def apply_parameters(self, t0: float) -> None:
         for name, value in self.comp.parameters.items():
             v = self.info.variables[name]
@@ -952,6 +1062,71 @@ class _Slave:
                 self.unzipdir = None
 
 
+class _TableSlave:
+    """A :class:`SignalTable` in a slave's place: no FMU; ``dostep(t)`` copies the sample at ``t``
+    into its output buffer (one memmove of a row prepared for the exposed columns)."""
+
+    def __init__(self, comp: SignalTable) -> None:
+        self.comp = comp
+        self.name = comp.name
+        self.info = comp.info
+        self.outputs: dict[str, _Buffer] = {}
+        self.inputs: dict[str, _Buffer] = {}
+        self.links: list = []
+        self.bool_links: list = []
+        self.pool = None
+        self.c = None
+        self.get = None  # no raw getters: see _Run._reader
+        self.set: dict = {}
+        self.failed_status = 0
+        self._time = comp.time.tolist()
+        self._k = -1
+        self._rows = None
+
+    def load(self) -> None:
+        pass
+
+    def instantiate(self, logging_on: bool) -> None:  # noqa: ARG002
+        pass
+
+    def apply_parameters(self, t0: float) -> None:
+        pass
+
+    def setup(self, t0: float) -> None:
+        buf = self.outputs.get("Real")
+        if buf is not None:
+            cols = [list(self.info.variables).index(n) for n in buf.names]
+            self._rows = np.ascontiguousarray(self.comp.values[:, cols])
+            self._dst = ctypes.addressof(buf.values)
+            self._nbytes = 8 * buf.n
+        self.dostep(None, t0, 0.0, 1)
+
+    def exit_init(self, t0: float) -> None:
+        pass
+
+    def dostep(self, c, t: float, h: float, flag: int) -> int:  # noqa: ARG002
+        """Show the latest sample at or before ``t`` (the next one is tried first)."""
+        time = self._time
+        limit = t + 1e-9 * max(1.0, abs(t))
+        k = self._k + 1
+        if not (0 < k < len(time) and time[k] <= limit and (k + 1 == len(time) or time[k + 1] > limit)):
+            k = max(bisect.bisect_right(time, limit) - 1, 0)
+        self._k = k
+        if self._rows is not None:
+            ctypes.memmove(self._dst, self._rows.ctypes.data + k * self._nbytes, self._nbytes)
+        return 0
+
+    def final_values(self, t: float) -> dict:  # noqa: ARG002
+        return dict(zip(self.info.variables, self.comp.values[max(self._k, 0)].tolist()))
+
+    def fail(self, what: str, status: int, t: float, variable: Optional[str] = None) -> StepError:
+        return StepError(f"component {self.name!r}: {what} failed at t = {t:.6g} s", component=self.name,
+                         variable=variable, time=t, status=status)
+
+    def close(self) -> None:
+        pass
+
+
 # -- the execution ----------------------------------------------------------------------------
 
 class _Run:
@@ -965,6 +1140,7 @@ class _Run:
         self.outputs = outputs
         self.csv_path = csv_path
         self.slaves: dict[str, _Slave] = {}
+        self.final: dict = {}
 
     def plan(self) -> None:
         system, options = self.system, self.options
@@ -981,7 +1157,8 @@ class _Run:
                     self.order = list(system.components)
         for name in self.order:
             comp = system.components[name]
-            self.slaves[name] = slave = _Slave(comp, load_fmu_info(comp.path, name))
+            self.slaves[name] = slave = (_TableSlave(comp) if isinstance(comp, SignalTable)
+                                         else _Slave(comp, load_fmu_info(comp.path, name)))
             slave.pool = self.pool
 
         # which variables each slave exposes, by type: recorded first (in column order), then connected
@@ -1083,9 +1260,11 @@ class _Run:
 
     def _reader(self, slave: _Slave):
         """Function reading all of a slave's exposed outputs with one raw call per type."""
-        calls = tuple((slave.get[t], b.vrs, b.n, b.values, t) for t, b in slave.outputs.items())
+        # a table's dostep fills its buffer itself: nothing to get, only the finiteness check
+        calls = () if slave.get is None else tuple((slave.get[t], b.vrs, b.n, b.values, t)
+                                                   for t, b in slave.outputs.items())
         c = slave.c
-        check = self.options.check_finite
+        check = self.options.check_finite and not slave.comp.nonfinite_ok
         real = slave.outputs.get("Real")
         real_np = np.ctypeslib.as_array(real.values) if real is not None else None
         # the finiteness check: one sum per step (a NaN or an infinity makes it non-finite);
@@ -1204,6 +1383,7 @@ class _Run:
                         s.exit_init(t0)
                         s.read(t0, False)
                 self._loop(order, t0, h, n_steps, observer, writer)
+                self.final = {f"{s.name}.{k}": v for s in order for k, v in s.final_values(t0 + n_steps * h).items()}
             finally:
                 if writer is not None:
                     writer.write_rows(self.buf[writer.rows_written:self.rows_done]
@@ -1219,7 +1399,8 @@ class _Run:
         data = np.empty(n_steps + 1, dtype=[(c, "f8") for c in self.columns])
         for j, c in enumerate(self.columns):
             data[c] = self.buf[:, j]
-        return SimulationResult(data, dict(self.units), opts.algorithm, list(self.order), opts, self.csv_path)
+        return SimulationResult(data, dict(self.units), opts.algorithm, list(self.order), opts, self.csv_path,
+                                self.final)
 
     def _loop(self, order, t0, h, n_steps, observer, writer) -> None:
         flush_every = self.options.flush_every

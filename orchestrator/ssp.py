@@ -28,7 +28,7 @@ from typing import Optional, Union
 from xml.etree import ElementTree as ET
 
 from .errors import SspError
-from .master import SimulationOptions, System
+from .master import SignalTable, SimulationOptions, System
 
 __all__ = ["write_ssp", "read_ssp", "SspContent", "NS"]
 
@@ -119,6 +119,10 @@ def write_ssp(system: System, path: Union[str, Path], options: Optional[Simulati
     """
     path = Path(path)
     system.check()
+    tables = [c.name for c in system.components.values() if isinstance(c, SignalTable)]
+    if tables:
+        raise SspError(f"component {tables[0]!r} is a signal table (data, not an FMU) and SSP holds FMUs: "
+                       "use an FMU that plays the data (e.g. the RecordingPlayer) to exchange this system")
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": name,
                                                                 "generationTool": "airbearing orchestrator"})
     sysel = ET.SubElement(root, _q("ssd", "System"), {"name": name})

@@ -221,17 +221,19 @@ def test_player_fmu_validates(player_and_estimator):
 
 
 @pytest.mark.integration
-def test_bench_run_equals_the_core_and_writes_results(tmp_path, fmu_dir, player_and_estimator):
-    """The FMUs through the master on the recording's own period: bit for bit the core; the player shows
-    sample k at t_k; results.csv holds the estimate in the recording's convention; summary has the RMSEs."""
+@pytest.mark.parametrize("source, name", [("table", "recording"), ("fmu", "player")])
+def test_bench_run_equals_the_core_and_writes_results(tmp_path, fmu_dir, player_and_estimator, source, name):
+    """The estimator FMU through the master on the recording's own period, fed by the signal table or
+    the player FMU: bit for bit the core; the source shows sample k at t_k; results.csv holds the
+    estimate in the recording's convention; summary has the RMSEs."""
     rec = synthesize_recording(duration_s=8.0, still_s=3.0, seed=9)
     path = write_recording_csv(tmp_path / "rec.csv", rec)
-    options = BenchOptions("FKEqb", "vectors", "recorded")
+    options = BenchOptions("FKEqb", "vectors", "recorded", source=source)
     out = run_bench(path, tmp_path / "out", options, fmu_dir=fmu_dir, plots=False)
     cols = out.columns
     back = read_recording(path)
-    np.testing.assert_array_equal(np.column_stack([cols[f"player.gyro_{a}"] for a in "xyz"]), back.gyro)
-    np.testing.assert_array_equal(np.column_stack([cols[f"player.mag_{a}"] for a in "xyz"]), back.mag)
+    np.testing.assert_array_equal(np.column_stack([cols[f"{name}.gyro_{a}"] for a in "xyz"]), back.gyro)
+    np.testing.assert_array_equal(np.column_stack([cols[f"{name}.mag_{a}"] for a in "xyz"]), back.mag)
     al, _ = align_recording(back, options)
     q_core = run_core(back, options, al)
     np.testing.assert_array_equal(np.column_stack([cols[f"estimator.q_hat_{i}"] for i in range(1, 5)]), q_core)
@@ -242,6 +244,21 @@ def test_bench_run_equals_the_core_and_writes_results(tmp_path, fmu_dir, player_
     assert summary["alignment"]["still_interval_s"] == pytest.approx(3.0, abs=0.5)
     header = (tmp_path / "out" / "results.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "time" and {"bench.q_w", "bench.q_x", "bench.q_y", "bench.q_z"} <= set(header)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("source", ["table", "fmu"])
+def test_bench_counts_skipped_updates_from_the_estimator(tmp_path, fmu_dir, player_and_estimator, source):
+    """Samples with a NaN magnetometer or a NaN gyro: the summary's counts are the estimator's own counters."""
+    rec = synthesize_recording(duration_s=4.0, still_s=2.0, seed=12)
+    rec.mag = rec.mag.copy()
+    rec.gyro = rec.gyro.copy()
+    rec.mag[[700, 701, 900], 1] = np.nan
+    rec.gyro[800, 0] = np.nan
+    path = write_recording_csv(tmp_path / "rec.csv", rec)
+    out = run_bench(path, tmp_path / "out", BenchOptions(source=source), fmu_dir=fmu_dir, plots=False)
+    assert out.summary["skipped_updates"] == 3 and out.summary["held_gyro_samples"] == 1
+    assert np.isfinite(out.columns["estimator.q_hat_1"]).all()
 
 
 def test_non_uniform_time_stamps_are_refused(tmp_path):

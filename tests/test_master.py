@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import (AlgebraicLoopError, ConnectionError_, CosimError, FmuLoadError,
-                                 NonFiniteOutputError, OrderError, StepError, UnknownVariableError)
+                                 NonFiniteOutputError, OrderError, SspError, StepError, UnknownVariableError)
 from orchestrator.master import SimulationOptions, System, derive_order, simulate
 from orchestrator.results import read_csv
 
@@ -356,6 +357,52 @@ def test_nan_output(test_fmus, tmp_path, instances):
     assert instances == {"instantiated": 3, "freed": 3}
 
 
+def test_a_component_marked_nonfinite_ok_passes_its_nan_on(test_fmus):
+    """A recording's missing samples are data: marked so, its NaN reach the readers and the rows."""
+    system = faulty_system(test_fmus, "nan")
+    system.components["bad"].nonfinite_ok = True
+    r = simulate(system, SimulationOptions(stop_time=1.0, step=0.1), outputs=["gain.y", "bad.y"])
+    assert np.isnan(r["bad.y"][3:]).all() and np.isfinite(r["bad.y"][:3]).all()  # row 3: after doStep(0.3)
+    assert np.isfinite(r["gain.y"]).all()
+
+
+def test_signal_table_drives_an_fmu_as_a_source_fmu_would(test_fmus, tmp_path):
+    """A table sampled on the grid gives the gain the same input, row for row, as the source FMU it
+    replaces; sample and hold between its own time stamps; NaN passed on; refused by SSP."""
+    from orchestrator.master import SignalTable
+    from orchestrator.ssp import write_ssp
+
+    options = SimulationOptions(stop_time=1.0, step=0.1)
+    ref = simulate(chain(test_fmus), options, outputs=["source.y", "gain.y"])
+    table = System()
+    table.add_table("source", ref.time, {"y": ref["source.y"]})
+    table.add_component("gain", test_fmus["gain"])
+    table.connect("source.y", "gain.u")
+    r = simulate(table, options, outputs=["source.y", "gain.y"])
+    np.testing.assert_array_equal(r["source.y"], ref["source.y"])
+    np.testing.assert_array_equal(r["gain.y"], ref["gain.y"])
+    assert r.final["source.y"] == ref["source.y"][-1]
+    assert isinstance(table.components["source"], SignalTable)
+
+    coarse = System()  # samples every 0.25 s, held; one NaN sample passed on
+    coarse.add_table("source", [0.0, 0.25, 0.5, 0.75], {"y": [1.0, 2.0, math.nan, 4.0]})
+    coarse.add_component("gain", test_fmus["gain"])
+    coarse.connect("source.y", "gain.u")
+    r = simulate(coarse, options, outputs=["source.y"])
+    np.testing.assert_array_equal(r["source.y"], [1, 1, 1, 2, 2, math.nan, math.nan, math.nan, 4, 4, 4])
+    with pytest.raises(SspError, match="signal table"):
+        write_ssp(coarse, tmp_path / "x.ssp", options)
+
+
+def test_signal_table_refuses_bad_data():
+    system = System()
+    with pytest.raises(ValueError, match="strictly increasing"):
+        system.add_table("t", [0.0, 0.0, 1.0], {"y": [1.0, 2.0, 3.0]})
+    with pytest.raises(ValueError, match="3 values"):
+        system.add_table("t", [0.0, 0.5, 1.0], {"y": [1.0, 2.0]})
+    assert "t" not in system.components
+
+
 def test_errors_are_cosim_errors_on_builtins():
     assert issubclass(StepError, CosimError) and issubclass(CosimError, RuntimeError)
     assert issubclass(UnknownVariableError, KeyError)
@@ -366,6 +413,19 @@ def test_options_refuse_bad_grid():
         SimulationOptions(stop_time=1.0, step=0.3)
     with pytest.raises(TypeError):
         SimulationOptions(stop_time=1.0, stepsize=0.1)  # unknown keyword refused
+
+
+def test_final_values_hold_every_output_as_of_the_last_row(test_fmus):
+    """``result.final``: all outputs of all components, recorded or not, equal to the last row where recorded."""
+    from fmpy import read_model_description
+
+    r = simulate(chain(test_fmus), SimulationOptions(stop_time=1.0, step=0.1), outputs=["gain.y"])
+    expected = {f"{c}.{v.name}" for c in ("source", "gain")
+                for v in read_model_description(str(test_fmus[c])).modelVariables
+                if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")}
+    assert set(r.final) == expected and "source.y" in expected
+    assert r.final["gain.y"] == r["gain.y"][-1]
+    assert isinstance(r.final["source.y"], float) and np.isfinite(r.final["source.y"])
 
 
 def test_instance_pool_reuses_instances_bit_for_bit(test_fmus, instances):

@@ -318,7 +318,7 @@ def _recorded_outputs(options: BenchOptions) -> list[str]:
 
 
 def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_dir: Optional[Path] = None,
-              plots: bool = True) -> BenchOutcome:
+              plots: bool = True, observer=None) -> BenchOutcome:
     """Replay a recording through the estimator FMU; write ``results.csv``, ``summary.json`` and plots.
 
     Parameters
@@ -330,6 +330,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     fmu_dir : path, optional
         Build folder of the FMUs.
     plots : bool
+    observer : callable, optional
+        ``observer(k, n_steps, t_k)`` after each sample (progress; see :func:`orchestrator.master.simulate`).
 
     Returns
     -------
@@ -355,7 +357,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
                                     step=h, order=(SOURCES[options.source], "estimator"))
     prepared = time.perf_counter()
-    result = simulate(system, sim_options, outputs=_recorded_outputs(options))
+    result = simulate(system, sim_options, outputs=_recorded_outputs(options), observer=observer)
     replay_s = time.perf_counter() - prepared
     columns = result.as_dict()
     q_est = np.column_stack([columns[f"estimator.q_hat_{i}"] for i in range(1, 5)])

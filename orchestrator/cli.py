@@ -22,11 +22,12 @@ class UsageError(ValueError):
     """A command-line argument that cannot be used."""
 
 
-def _progress_bar(total: int, label: str) -> tuple[Callable[[int, int, float], None], Callable[[], None]]:
+def _progress_bar(total: int, label: str, unit: str = "step") -> tuple[Callable[[int, int, float], None],
+                                                                         Callable[[], None]]:
     """A progress callback that shows a bar only for runs longer than a second."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total, delay=1.0, unit="step", desc=label, file=sys.stderr, leave=False)
+    bar = tqdm(total=total, delay=1.0, unit=unit, desc=label, file=sys.stderr, leave=False)
 
     def update(k: int, n: int, t: float) -> None:  # noqa: ARG001
         bar.update(k + 1 - bar.n)
@@ -274,7 +275,20 @@ def cmd_bench(args) -> int:
                            mag_dev_samples=args.mag_dev_samples, align=not args.no_align,
                            record_all=args.record_all, source=args.source)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
-    outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots)
+    bar: list = []  # (update, close), made at the first sample, when the number of samples is known
+
+    def progress(k: int, n: int, t: float) -> None:
+        if k % 1000 == 0 or k == n:  # a bar update per sample would cost more than the bar shows
+            if not bar:
+                bar.append(_progress_bar(n + 1, Path(args.recording).name, unit="sample"))
+            bar[0][0](k, n, t)
+
+    try:
+        outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots,
+                            observer=progress)
+    finally:
+        if bar:
+            bar[0][1]()
     s = outcome.summary
     al = s["alignment"]
     print(f"recording {s['recording']}: {s['samples']} samples at {s['timing']['sample_rate_hz']:.4g} Hz "

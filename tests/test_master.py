@@ -378,11 +378,14 @@ def test_signal_table_drives_an_fmu_as_a_source_fmu_would(test_fmus, tmp_path):
     table.add_table("source", ref.time, {"y": ref["source.y"]})
     table.add_component("gain", test_fmus["gain"])
     table.connect("source.y", "gain.u")
-    r = simulate(table, options, outputs=["source.y", "gain.y"])
-    np.testing.assert_array_equal(r["source.y"], ref["source.y"])
-    np.testing.assert_array_equal(r["gain.y"], ref["gain.y"])
-    assert r.final["source.y"] == ref["source.y"][-1]
     assert isinstance(table.components["source"], SignalTable)
+    for algorithm in ("gauss-seidel", "jacobi"):
+        opts = SimulationOptions(stop_time=1.0, step=0.1, algorithm=algorithm)
+        ref = simulate(chain(test_fmus), opts, outputs=["source.y", "gain.y"])
+        r = simulate(table, opts, outputs=["source.y", "gain.y"])
+        np.testing.assert_array_equal(r["source.y"], ref["source.y"])
+        np.testing.assert_array_equal(r["gain.y"], ref["gain.y"])
+        assert r.final["source.y"] == ref["source.y"][-1]
 
     coarse = System()  # samples every 0.25 s, held; one NaN sample passed on
     coarse.add_table("source", [0.0, 0.25, 0.5, 0.75], {"y": [1.0, 2.0, math.nan, 4.0]})
@@ -401,6 +404,11 @@ def test_signal_table_refuses_bad_data():
     with pytest.raises(ValueError, match="3 values"):
         system.add_table("t", [0.0, 0.5, 1.0], {"y": [1.0, 2.0]})
     assert "t" not in system.components
+    system.add_table("t", [0.0, 0.5, 1.0], {"y": [1.0, 2.0, 3.0]})
+    with pytest.raises(ValueError, match="already in the system"):
+        system.add_table("t", [0.0], {"y": [1.0]})
+    with pytest.raises(ValueError, match="signal table, not an FMU"):
+        system.replace_fmu("t", "any.fmu")
 
 
 def test_errors_are_cosim_errors_on_builtins():

@@ -422,7 +422,7 @@ def plot_bench(columns: dict, out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import plot_bias
+    from .plots import plot_bias, save_figure
 
     out_dir = Path(out_dir)
     t = columns["time"]
@@ -435,10 +435,7 @@ def plot_bench(columns: dict, out_dir: Path) -> list[Path]:
             ax.set_ylabel(f"{label} [deg]")
             ax.grid(True, alpha=0.3)
         axes[-1].set_xlabel("time [s]")
-        fig.tight_layout()
-        fig.savefig(out_dir / "attitude_error.png", dpi=110)
-        plt.close(fig)
-        made.append(out_dir / "attitude_error.png")
+        made.append(save_figure(fig, out_dir / "attitude_error.png"))
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8))
     fig.suptitle("Estimate (recording's convention) and reference")
     for ax, c in zip(axes, "wxyz"):
@@ -448,10 +445,7 @@ def plot_bench(columns: dict, out_dir: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(out_dir / "quaternion.png", dpi=110)
-    plt.close(fig)
-    made.append(out_dir / "quaternion.png")
+    made.append(save_figure(fig, out_dir / "quaternion.png"))
     p = plot_bias(columns, out_dir)
     if p is not None:
         made.append(p)
@@ -466,10 +460,7 @@ def plot_bench(columns: dict, out_dir: Path) -> list[Path]:
             ax.grid(True, alpha=0.3)
             ax.legend(loc="upper right", fontsize=7)
         axes[-1].set_xlabel("time [s]")
-        fig.tight_layout()
-        fig.savefig(out_dir / "residuals.png", dpi=110)
-        plt.close(fig)
-        made.append(out_dir / "residuals.png")
+        made.append(save_figure(fig, out_dir / "residuals.png"))
     return made
 
 

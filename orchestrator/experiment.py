@@ -14,7 +14,6 @@ import json
 import math
 import platform
 import time
-import tomllib
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -23,7 +22,7 @@ from typing import Any, Callable, Optional
 from .errors import CosimError
 from .master import SimulationOptions, SimulationResult, System, simulate
 from .reference_loop import REFERENCE_COMPONENTS, REFERENCE_CONNECTIONS, REFERENCE_ORDER
-from .scenario import Scenario, ScenarioError
+from .scenario import Scenario, ScenarioError, read_toml
 
 __all__ = ["build_system", "run_scenario", "RunOutcome", "reference_system", "versions", "parameter_value",
            "json_ready"]
@@ -79,12 +78,7 @@ def reference_system(fmu_dir: Optional[Path] = None) -> System:
 
 def _read_mapping(path: Path) -> dict[str, str]:
     """A name-mapping file: ``[variables]`` interface name -> the replacement's name."""
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"name-mapping file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"name-mapping file {path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "name-mapping file")
     variables = data.get("variables")
     if not isinstance(variables, dict) or not all(isinstance(v, str) for v in variables.values()):
         raise ScenarioError(f"name-mapping file {path} needs a [variables] table of "

@@ -43,7 +43,8 @@ def _three(title: str, ylabel: str):
     return fig, axes
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Lay out, write at 110 dpi and close a figure; returns ``path``."""
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -64,7 +65,7 @@ def plot_angles(results, out: Path, dead_band: float) -> Optional[Path]:
             ax.plot(t, est[:, i] * _DEG, "--", label=f"{_LABELS[i]} estimated", lw=1.0)
         ax.axhspan(-dead_band * _DEG, dead_band * _DEG, color="0.85", label="dead band")
         ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, out / "angles.png")
+    return save_figure(fig, out / "angles.png")
 
 
 def plot_rates(results, out: Path) -> Optional[Path]:
@@ -80,7 +81,7 @@ def plot_rates(results, out: Path) -> Optional[Path]:
         if w is not None:
             ax.plot(t, w[:, i] * _DEG, lw=1.2, label=f"w_{_AXES[i]} true")
         ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, out / "rates.png")
+    return save_figure(fig, out / "rates.png")
 
 
 def plot_torques(results, out: Path) -> Optional[Path]:
@@ -92,7 +93,7 @@ def plot_torques(results, out: Path) -> Optional[Path]:
     for i, ax in enumerate(axes):
         ax.step(t, torque[:, i], where="post", lw=0.8, label=f"T_{_AXES[i]}")
         ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, out / "torques.png")
+    return save_figure(fig, out / "torques.png")
 
 
 def plot_phase_plane(results, out: Path, k_p: float, k_d: float, dead_band: float,
@@ -120,7 +121,7 @@ def plot_phase_plane(results, out: Path, k_p: float, k_d: float, dead_band: floa
         ax.set_ylabel(f"w_{_AXES[i]} [deg/s]")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
-    return _save(fig, out / "phase_plane.png")
+    return save_figure(fig, out / "phase_plane.png")
 
 
 def plot_estimation_error(results, out: Path) -> Optional[Path]:
@@ -138,7 +139,7 @@ def plot_estimation_error(results, out: Path) -> Optional[Path]:
             ax.fill_between(t, -3 * sigma[:, i] * _DEG, 3 * sigma[:, i] * _DEG, color="C1", alpha=0.25,
                             label="+/- 3 sigma")
         ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, out / "estimation_error.png")
+    return save_figure(fig, out / "estimation_error.png")
 
 
 def plot_covariance(results, out: Path) -> Optional[Path]:
@@ -154,7 +155,7 @@ def plot_covariance(results, out: Path) -> Optional[Path]:
     ax.set_ylabel("[rad^2]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, out / "covariance.png")
+    return save_figure(fig, out / "covariance.png")
 
 
 def _plot_series(results, out: Path, names: list[str], labels: list[str], title: str, ylabel: str,
@@ -167,7 +168,7 @@ def _plot_series(results, out: Path, names: list[str], labels: list[str], title:
     for i, ax in enumerate(axes):
         ax.plot(results["time"], values[:, i] * _DEG, lw=lw, label=labels[i])
         ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, out / filename)
+    return save_figure(fig, out / filename)
 
 
 def plot_residuals(results, out: Path) -> Optional[Path]:

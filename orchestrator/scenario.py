@@ -132,6 +132,16 @@ class Scenario:
 _KNOWN = {f.name for f in dataclasses.fields(Scenario)} - {"base_dir"}
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """A TOML file as a dict; :class:`ScenarioError` naming ``what`` and the path if missing or invalid."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"{what} {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{what} {path} is not valid TOML: {exc}") from None
+
+
 def load_scenario(path: Path | str) -> Scenario:
     """Read a scenario TOML file.
 
@@ -141,12 +151,7 @@ def load_scenario(path: Path | str) -> Scenario:
         For a missing file, bad TOML, an unknown key or an invalid value.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "scenario file")
     unknown = set(data) - _KNOWN
     if unknown:
         raise ScenarioError(f"scenario file {path}: unknown key(s) {', '.join(sorted(unknown))}; "

@@ -67,6 +67,13 @@ def _plt():
     return plt
 
 
+def save_figure(fig, path: Path) -> Path:
+    """:func:`orchestrator.plots.save_figure` (imported when a plot is made: matplotlib stays unloaded)."""
+    from ..plots import save_figure as save
+
+    return save(fig, path)
+
+
 def _jsonable(x: Any) -> Any:
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -304,10 +311,8 @@ def plot_phase_planes_from_results(results: dict, params: LoopParameters, out_di
             plot_phase_plane(ax, params, i, trajectory=(e, w), limits=limits, grid=19)
         fig.suptitle("Phase plane per axis (figure 6.2): bang-bang law, continuous vector field, sampled trajectory"
                      + (" - dead band" if view == "zoom" else ""))
-        fig.tight_layout()
         name = f"{prefix}.png" if view == "full" else f"{prefix}_deadband.png"
-        fig.savefig(out_dir / name, dpi=110)
-        plt.close(fig)
+        save_figure(fig, out_dir / name)
         written.append(name)
     return written
 
@@ -338,9 +343,7 @@ def _plot_limit_cycles(tunings: list[tuple[str, LoopParameters]], out_dir: Path)
         axes[1, c].step(s["time"], s["command"], where="post", lw=0.8)
         axes[1, c].set_ylabel("u_x")
         axes[1, c].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(out_dir / "limit_cycle.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out_dir / "limit_cycle.png")
     return "limit_cycle.png"
 
 

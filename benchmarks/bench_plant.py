@@ -16,8 +16,9 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from fmus.attitude import euler123_of_quaternion
 from fmus.plant.dynamics import AttitudePlant, RigidBody, propagate, rigid_body_derivatives, valve_schedule
-from fmus.plant.sensors import SensorModel, SensorParameters, euler123_of_state
+from fmus.plant.sensors import SensorModel, SensorParameters
 
 DT = 0.05
 N_STEPS = 4000
@@ -38,7 +39,7 @@ def _time_per_step(body: RigidBody, commands: list[tuple[float, float, float]], 
         for k in range(N_STEPS):
             state = plant.step(commands[k % n], dist, DT)
             if with_sensors:
-                euler123_of_state(state[0], state[1], state[2], state[3])
+                euler123_of_quaternion(state[0], state[1], state[2], state[3])
                 sensors.read(state, DT)
         best = min(best, (time.perf_counter() - t0) / N_STEPS)
     return best * 1e6

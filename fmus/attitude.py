@@ -26,7 +26,9 @@ __all__ = [
     "quaternion_to_dcm",
     "dcm_to_quaternion",
     "euler123_to_dcm",
+    "euler123_from_elements",
     "dcm_to_euler123",
+    "euler123_of_quaternion",
     "quaternion_to_euler123",
     "euler123_to_quaternion",
     "quaternion_multiply",
@@ -142,8 +144,10 @@ def euler123_to_dcm(angles: np.ndarray) -> np.ndarray:
     )
 
 
-def dcm_to_euler123(C: np.ndarray) -> np.ndarray:
-    """1-2-3 Euler angles of an attitude matrix (2.12-2.14).
+def euler123_from_elements(c12: float, c13: float, c22: float, c23: float,
+                           c31: float, c32: float, c33: float) -> tuple[float, float, float]:
+    """1-2-3 Euler angles from seven elements of an attitude matrix (2.12-2.14): the one
+    conversion every component uses (matrices, quaternions, the TRIAD attitude).
 
     ``theta`` is computed as ``atan2(c31, hypot(c32, c33))``, which equals the
     document's ``asin(c31)`` but keeps full precision near +/-90 deg, where ``asin``
@@ -154,7 +158,32 @@ def dcm_to_euler123(C: np.ndarray) -> np.ndarray:
     and loses ``log10(1/cos theta)`` digits independently of ``phi``, so the angles no
     longer reproduce ``C``; this way ``psi`` absorbs the error of ``phi`` and
     ``euler123_to_dcm`` of the result reproduces ``C`` to rounding everywhere. At
-    exactly +/-90 deg only ``phi +/- psi`` is defined; ``phi = 0`` is returned then.
+    exactly +/-90 deg (``hypot(c32, c33) < 1e-12``) only ``phi +/- psi`` is defined;
+    ``phi = 0`` is returned then. Every angle is a ratio of elements, so a matrix scaled by
+    ``s > 0`` (the matrix of a quaternion of norm ``sqrt(s)``) gives the same angles.
+
+    Parameters
+    ----------
+    c12, c13, c22, c23, c31, c32, c33 : float
+        Elements ``C[i-1, j-1]`` of the attitude matrix (reference -> body).
+
+    Returns
+    -------
+    tuple of 3 float
+        ``(phi, theta, psi)`` in rad; ``phi, psi`` in (-pi, pi], ``theta`` in [-pi/2, pi/2].
+    """
+    cos_theta = math.hypot(c32, c33)
+    theta = math.atan2(c31, cos_theta)
+    if cos_theta < 1e-12:
+        return 0.0, theta, wrap_angle(math.atan2(c12, c22))
+    phi = math.atan2(-c32, c33)
+    cf, sf = math.cos(phi), math.sin(phi)
+    psi = math.atan2(c12 * cf + c13 * sf, c22 * cf + c23 * sf)
+    return wrap_angle(phi), theta, wrap_angle(psi)
+
+
+def dcm_to_euler123(C: np.ndarray) -> np.ndarray:
+    """1-2-3 Euler angles of an attitude matrix (2.12-2.14), by :func:`euler123_from_elements`.
 
     Parameters
     ----------
@@ -166,30 +195,48 @@ def dcm_to_euler123(C: np.ndarray) -> np.ndarray:
         ``[phi, theta, psi]`` in rad; ``phi, psi`` in (-pi, pi], ``theta`` in [-pi/2, pi/2].
     """
     C = np.asarray(C, dtype=float)
-    c32, c33 = float(C[2, 1]), float(C[2, 2])
-    cos_theta = math.hypot(c32, c33)
-    theta = math.atan2(float(C[2, 0]), cos_theta)
-    # Gimbal lock: c32 = c33 = 0 and phi is arbitrary; take phi = 0.
-    phi = math.atan2(-c32, c33) if cos_theta >= 1e-12 else 0.0
-    cf, sf = math.cos(phi), math.sin(phi)
-    psi = math.atan2(float(C[0, 1]) * cf + float(C[0, 2]) * sf, float(C[1, 1]) * cf + float(C[1, 2]) * sf)
-    return np.array([wrap_angle(phi), theta, wrap_angle(psi)])
+    return np.array(euler123_from_elements(float(C[0, 1]), float(C[0, 2]), float(C[1, 1]), float(C[1, 2]),
+                                           float(C[2, 0]), float(C[2, 1]), float(C[2, 2])))
+
+
+def euler123_of_quaternion(e1: float, e2: float, e3: float, eta: float) -> tuple[float, float, float]:
+    """1-2-3 Euler angles of a quaternion (4.10) on plain floats: the per-step path.
+
+    The elements of ``C(q)`` (2.10) that :func:`euler123_from_elements` reads, formed as
+    :func:`quaternion_to_dcm` forms them, so the result equals
+    ``dcm_to_euler123(quaternion_to_dcm(q))`` bit for bit.
+
+    Parameters
+    ----------
+    e1, e2, e3, eta : float
+        Quaternion, scalar last; any positive multiple gives the same angles.
+
+    Returns
+    -------
+    tuple of 3 float
+        ``(phi, theta, psi)`` in rad.
+    """
+    return euler123_from_elements(
+        2.0 * (e1 * e2 + e3 * eta), 2.0 * (e1 * e3 - e2 * eta),
+        eta * eta - e1 * e1 + e2 * e2 - e3 * e3, 2.0 * (e2 * e3 + e1 * eta),
+        2.0 * (e1 * e3 + e2 * eta), 2.0 * (e2 * e3 - e1 * eta), eta * eta - e1 * e1 - e2 * e2 + e3 * e3)
 
 
 def quaternion_to_euler123(q: np.ndarray) -> np.ndarray:
-    """1-2-3 Euler angles of a quaternion, equation (4.10).
+    """1-2-3 Euler angles of a quaternion, equation (4.10), by :func:`euler123_of_quaternion`.
 
     Parameters
     ----------
     q : array_like, shape (4,)
-        Unit quaternion, scalar last.
+        Quaternion, scalar last (used as given, not normalised).
 
     Returns
     -------
     ndarray, shape (3,)
         ``[phi, theta, psi]`` in rad.
     """
-    return dcm_to_euler123(quaternion_to_dcm(q))
+    e1, e2, e3, eta = (float(v) for v in q)
+    return np.array(euler123_of_quaternion(e1, e2, e3, eta))
 
 
 def euler123_to_quaternion(angles: np.ndarray) -> np.ndarray:

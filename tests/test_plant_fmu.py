@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from fmus.plant.dynamics import AttitudePlant, RigidBody
-from fmus.plant.sensors import SensorModel, SensorParameters, euler123_of_state
+from fmus.attitude import euler123_of_quaternion
+from fmus.plant.sensors import SensorModel, SensorParameters
 from fmus.plant.slave import DEFAULT_ANGLES0, DEFAULT_W0
 
 pytestmark = pytest.mark.integration
@@ -146,7 +147,7 @@ def run_plain(parameters: dict, inputs: np.ndarray) -> np.ndarray:
     def outputs(dt):
         s = model.state
         r = sensors.read(s, dt)
-        return [*s[:4], *euler123_of_state(*s[:4]), *s[4:], *r.gyro, *r.meas_euler, *r.acc, *r.mag,
+        return [*s[:4], *euler123_of_quaternion(*s[:4]), *s[4:], *r.gyro, *r.meas_euler, *r.acc, *r.mag,
                 *model.torque_avg, *model.valve_time]
 
     rows = [outputs(0.0)]

@@ -61,12 +61,12 @@ def _closed_loop(law: str, n: int = 600, tank: float = 0.0):
     gas = GasAccount(VALVE, tank) if tank else GasAccount(VALVE)
     controller = make_law(law, LAW_PARAMS)
     state = controller.initial_state()
-    from fmus.plant.sensors import euler123_of_state
+    from fmus.attitude import euler123_of_quaternion
 
     duties = []
     for _ in range(n):
         s = plant.state
-        u, state = controller.command(euler123_of_state(*s[:4]), s[4:], (0.0, 0.0, 0.0), state)
+        u, state = controller.command(euler123_of_quaternion(*s[:4]), s[4:], (0.0, 0.0, 0.0), state)
         duties.append(u)
         plant.step(u, (0.0, 0.0, 0.0), 0.05, gas.torque_scale)
         gas.draw(u, 0.05)

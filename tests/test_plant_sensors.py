@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fmus.attitude import euler123_to_quaternion, quaternion_to_dcm, quaternion_to_euler123
+from fmus.attitude import euler123_of_quaternion, euler123_to_quaternion, quaternion_to_dcm, quaternion_to_euler123
 from fmus.errors import ParameterError
-from fmus.plant.sensors import (DEFAULT_M_REF, NOISE_BLOCK, SensorModel, SensorParameters,
-                                euler123_of_state)
+from fmus.plant.sensors import DEFAULT_M_REF, NOISE_BLOCK, SensorModel, SensorParameters
 
 N = 10_000
 DT = 0.05
@@ -33,7 +32,7 @@ def test_noise_free_sensors_give_the_true_state():
         r = SensorModel(NOISE_FREE, seed=3).read(state)
         assert_allclose(r.meas_euler, np.radians(angles), rtol=0, atol=1e-12)
         assert_allclose(r.meas_euler, quaternion_to_euler123(state[:4]), rtol=0, atol=1e-14)
-        assert r.meas_euler == euler123_of_state(*state[:4])
+        assert r.meas_euler == euler123_of_quaternion(*state[:4])
         assert r.gyro == state[4:]
         C = quaternion_to_dcm(state[:4])
         assert_allclose(r.acc, C @ [0.0, 0.0, -1.0], rtol=0, atol=1e-15)  # g
@@ -55,12 +54,20 @@ def test_gyro_raw_model_inverts_the_estimators_calibration():
     assert_allclose(S_g @ np.array(r.gyro) - np.array(bias), STATE[4:], rtol=0, atol=1e-17)
 
 
-def test_euler_fast_path_matches_the_attitude_module():
+def test_plant_estimator_and_attitude_module_share_one_euler_conversion():
+    """The plant's angle sensor, the estimator's h(q) and the attitude module give the same bits."""
+    from fmus.attitude import dcm_to_euler123
+    from fmus.estimator.measurements import euler_measurement, euler_measurement_and_jacobian
+
     rng = np.random.default_rng(11)
+    model = SensorModel(NOISE_FREE, 1)
     for _ in range(500):
         q = rng.standard_normal(4)
         q /= np.linalg.norm(q)
-        assert_allclose(euler123_of_state(*q), quaternion_to_euler123(q), rtol=0, atol=1e-13)
+        angles = euler123_of_quaternion(*q)
+        assert angles == euler_measurement(q) == euler_measurement_and_jacobian(q)[0]
+        assert angles == tuple(quaternion_to_euler123(q)) == tuple(dcm_to_euler123(quaternion_to_dcm(q)))
+        assert model.read(np.concatenate([q, np.zeros(3)]), DT).meas_euler == angles
 
 
 def _samples(params: SensorParameters, seed: int = 5, state=STATE) -> dict[str, np.ndarray]:
@@ -78,7 +85,7 @@ def _check_noise(errors: np.ndarray, sigma: float) -> None:
 def test_noise_statistics_match_the_sigmas():
     params = SensorParameters()  # the chapter-6 nu, mu and the raw-sensor defaults
     s = _samples(params)
-    true = euler123_of_state(*STATE[:4])
+    true = euler123_of_quaternion(*STATE[:4])
     C = quaternion_to_dcm(STATE[:4])
     acc_true = C @ [0.0, 0.0, -1.0]
     mag_true = C @ np.array(DEFAULT_M_REF)

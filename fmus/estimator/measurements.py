@@ -12,6 +12,9 @@ through five elements of the attitude matrix ``C(q)`` (2.10) as functions of the
     theta = atan2(c31, rho),  rho = sqrt(c32^2 + c33^2)
     psi   = atan2(-c21, c11)
 
+The angles themselves are computed by the project's one conversion,
+:func:`fmus.attitude.euler123_of_quaternion` (the same ``phi`` and ``theta``; ``psi`` by an
+equal, better conditioned form near gimbal lock); the Jacobian below is that of these formulas.
 ``theta`` uses ``atan2(c31, rho)``, equal to the document's ``asin(c31)`` on the unit sphere
 (``c31^2 + c32^2 + c33^2 = |q|^4``). With this form every angle is a ratio of quadratic forms,
 so ``h(s q) = h(q)`` for any ``s > 0`` and the Jacobian satisfies ``H q = 0``: the measurement
@@ -43,7 +46,7 @@ import math
 
 import numpy as np
 
-from ..attitude import dcm_to_euler123
+from ..attitude import dcm_to_euler123, euler123_from_elements, euler123_of_quaternion, wrap_angle
 
 __all__ = [
     "euler_measurement",
@@ -71,16 +74,6 @@ DEFAULT_M_REF = (16880.0, -6820.0, -14220.0)
 GRAVITY_DIRECTION_REF = (0.0, 0.0, -1.0)
 
 
-def _elements(q) -> tuple[float, float, float, float, float]:
-    e1, e2, e3, eta = q
-    c11 = eta * eta + e1 * e1 - e2 * e2 - e3 * e3
-    c21 = 2.0 * (e1 * e2 - e3 * eta)
-    c31 = 2.0 * (e1 * e3 + e2 * eta)
-    c32 = 2.0 * (e2 * e3 - e1 * eta)
-    c33 = eta * eta - e1 * e1 - e2 * e2 + e3 * e3
-    return c11, c21, c31, c32, c33
-
-
 def euler_measurement(q) -> tuple[float, float, float]:
     """Predicted measurement ``h(q)``: 1-2-3 Euler angles of a quaternion (4.10).
 
@@ -94,9 +87,8 @@ def euler_measurement(q) -> tuple[float, float, float]:
     tuple of 3 float
         ``(phi, theta, psi)`` in rad.
     """
-    c11, c21, c31, c32, c33 = _elements([float(v) for v in q])
-    return (math.atan2(-c32, c33), math.atan2(c31, math.sqrt(c32 * c32 + c33 * c33)),
-            math.atan2(-c21, c11))
+    e1, e2, e3, eta = (float(v) for v in q)
+    return euler123_of_quaternion(e1, e2, e3, eta)
 
 
 def euler_measurement_and_jacobian(q) -> tuple[tuple[float, float, float], list[list[float]]]:
@@ -145,8 +137,7 @@ def euler_measurement_and_jacobian(q) -> tuple[tuple[float, float, float], list[
         # grad c11/2 = [e1, -e2, -e3, eta], grad c21/2 = [e2, e1, -eta, -e3]
         [p11 * e1 + p21 * e2, -p11 * e2 + p21 * e1, -p11 * e3 - p21 * eta, p11 * eta - p21 * e3],
     ]
-    angles = (math.atan2(-c32, c33), math.atan2(c31, rho), math.atan2(-c21, c11))
-    return angles, H
+    return euler123_of_quaternion(e1, e2, e3, eta), H
 
 
 def euler_measurement_jacobian(q) -> np.ndarray:
@@ -450,13 +441,7 @@ def triad_euler(f_body, m_body, m_ref=DEFAULT_M_REF):
     def c(i, j):  # C = sum_k t_k^b (t_k^r)^T
         return b1[i] * r1[j] + b2[i] * r2[j] + b3[i] * r3[j]
 
-    c32, c33 = c(2, 1), c(2, 2)
-    cos_theta = math.hypot(c32, c33)
-    theta = math.atan2(c(2, 0), cos_theta)
-    phi = math.atan2(-c32, c33) if cos_theta >= 1e-12 else 0.0
-    cf, sf = math.cos(phi), math.sin(phi)
-    psi = math.atan2(c(0, 1) * cf + c(0, 2) * sf, c(1, 1) * cf + c(1, 2) * sf)
-    return phi, theta, psi
+    return euler123_from_elements(c(0, 1), c(0, 2), c(1, 1), c(1, 2), c(2, 0), c(2, 1), c(2, 2))
 
 
 def euler_residual_from_vectors(q, f_body, m_body, m_ref=DEFAULT_M_REF) -> tuple[float, float, float]:
@@ -466,8 +451,6 @@ def euler_residual_from_vectors(q, f_body, m_body, m_ref=DEFAULT_M_REF) -> tuple
     ``accmag`` would measure, :func:`triad_euler`), ``h(q)`` the angles of the prior. Zeros
     if TRIAD is not defined (parallel or zero vectors).
     """
-    from ..attitude import wrap_angle
-
     a = triad_euler(f_body, m_body, m_ref)
     if a is None:
         return (0.0, 0.0, 0.0)

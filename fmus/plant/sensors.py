@@ -25,6 +25,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from ..attitude import euler123_of_quaternion, wrap_angle
 from ..errors import ParameterError, require_finite, require_nonnegative
 
 __all__ = [
@@ -37,7 +38,6 @@ __all__ = [
     "SensorParameters",
     "SensorReadings",
     "SensorModel",
-    "euler123_of_state",
 ]
 
 #: Standard normal numbers drawn per sample
@@ -52,39 +52,6 @@ DEFAULT_ACC_SIGMA = 8e-4
 DEFAULT_MAG_SIGMA = 4.0
 #: Reference magnetic field near the site, NED, nT (about 23 100 nT, inclination -38 deg, declination -22 deg)
 DEFAULT_M_REF = (16880.0, -6820.0, -14220.0)
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    r = math.remainder(a, _TWO_PI)
-    return _PI if r <= -_PI else r
-
-
-def euler123_of_state(e1: float, e2: float, e3: float, eta: float) -> tuple[float, float, float]:
-    """True 1-2-3 Euler angles of a unit quaternion, in plain floats (fast path of (4.10)).
-
-    Same formulas as :func:`fmus.attitude.dcm_to_euler123` (``theta`` by ``atan2`` for full
-    precision near +/-90 deg, the same gimbal-lock branch), written on scalars.
-
-    Returns
-    -------
-    tuple of 3 float
-        ``(phi, theta, psi)``, rad; ``phi, psi`` in (-pi, pi].
-    """
-    c11 = eta * eta + e1 * e1 - e2 * e2 - e3 * e3
-    c21 = 2.0 * (e1 * e2 - e3 * eta)
-    c31 = 2.0 * (e1 * e3 + e2 * eta)
-    c32 = 2.0 * (e2 * e3 - e1 * eta)
-    c33 = eta * eta - e1 * e1 - e2 * e2 + e3 * e3
-    r = math.hypot(c32, c33)
-    theta = math.atan2(c31, r)
-    if r < 1e-12:
-        c12 = 2.0 * (e1 * e2 + e3 * eta)
-        c22 = eta * eta - e1 * e1 + e2 * e2 - e3 * e3
-        return 0.0, theta, _wrap(math.atan2(c12, c22))
-    return _wrap(math.atan2(-c32, c33)), theta, _wrap(math.atan2(-c21, c11))
 
 
 @dataclass(frozen=True)
@@ -193,9 +160,9 @@ class SensorModel:
             b3 += k * n14
             self.bias = (b1, b2, b3)
         e1, e2, e3, eta, w1, w2, w3 = state
-        phi, theta, psi = euler123_of_state(e1, e2, e3, eta)
+        phi, theta, psi = euler123_of_quaternion(e1, e2, e3, eta)
         nu1, nu2, nu3 = p.nu
-        meas = (_wrap(phi + nu1 * n0), _wrap(theta + nu2 * n1), _wrap(psi + nu3 * n2))
+        meas = (wrap_angle(phi + nu1 * n0), wrap_angle(theta + nu2 * n1), wrap_angle(psi + nu3 * n2))
 
         s11, s12, s13, s21, s22, s23, s31, s32, s33 = self._S_g_inv
         v1, v2, v3 = w1 + b1, w2 + b2, w3 + b3

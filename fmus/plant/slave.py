@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 
+from ..attitude import euler123_of_quaternion
 from ..errors import ParameterError, require_finite, require_positive
 from ..fmi_base import ComponentSlave
 from .dynamics import DEFAULT_INERTIA, DEFAULT_T_Q, AttitudePlant, RigidBody
 from .gas import (DEFAULT_ARM, DEFAULT_P_AMBIENT, DEFAULT_P_SUPPLY, DEFAULT_T_GAS, DEFAULT_TANK_VOLUME, GasAccount,
                   ValveGas)
 from .sensors import (DEFAULT_ACC_SIGMA, DEFAULT_M_REF, DEFAULT_MAG_SIGMA, DEFAULT_MU, DEFAULT_NU,
-                      SensorModel, SensorParameters, euler123_of_state)
+                      SensorModel, SensorParameters)
 
 _AXES = ("x", "y", "z")
 _ANGLES = ("phi", "theta", "psi")
@@ -157,7 +158,7 @@ class AirBearingPlant(ComponentSlave):
         plant = self._plant
         state = plant.state
         self.q_1, self.q_2, self.q_3, self.q_4, self.w_x, self.w_y, self.w_z = state
-        self.phi, self.theta, self.psi = euler123_of_state(state[0], state[1], state[2], state[3])
+        self.phi, self.theta, self.psi = euler123_of_quaternion(state[0], state[1], state[2], state[3])
         r = self._sensors.read(state, dt_since_last)
         self.meas_phi, self.meas_theta, self.meas_psi = r.meas_euler
         self.gyro_x, self.gyro_y, self.gyro_z = r.gyro

@@ -30,7 +30,7 @@ from .errors import AirbearingError
 __all__ = ["COMPONENTS", "TOOLS", "FmuSpec", "BuildError", "default_build_dir", "build_fmu", "ensure_built"]
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
-_SHARED_MODULES = ("__init__.py", "attitude.py", "errors.py", "fmi_base.py")
+_SHARED_MODULES = ("__init__.py", "attitude.py", "errors.py", "fmi_base.py", "testbed.py")
 
 
 class BuildError(AirbearingError, RuntimeError):

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 from ..attitude import wrap_angle
+from .. import testbed
 from ..errors import ParameterError, require_nonnegative, require_positive
 
 __all__ = ["BangBangGains", "automatic_rate_limit", "switching_function", "bang_bang_command"]
@@ -25,8 +26,8 @@ __all__ = ["BangBangGains", "automatic_rate_limit", "switching_function", "bang_
 DEFAULT_K_P = 0.140
 DEFAULT_K_D = 0.805
 DEFAULT_K_DB = math.radians(1.0)
-DEFAULT_T_Q = 0.0445
-DEFAULT_J_MAX = 2.21
+DEFAULT_T_Q = testbed.T_Q
+DEFAULT_J_MAX = max(testbed.INERTIA[:3])
 
 
 def automatic_rate_limit(T_q: float, J_max: float) -> float:

@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .. import testbed
 from ..attitude import wrap_angle
 from ..errors import ParameterError, require_nonnegative, require_positive
 from .law import DEFAULT_K_DB, DEFAULT_T_Q
@@ -53,7 +54,7 @@ __all__ = ["TimeOptimalParameters", "switching_curve", "time_optimal_axis", "tim
 #: observer's rate noise for the chapter-6 gyro, 0.32 deg/s x 0.23)
 DEFAULT_W_DB = math.radians(0.15)
 #: (J_xx, J_yy, J_zz) of chapter 6, kg m2
-DEFAULT_INERTIA_DIAGONAL = (2.21, 1.91, 2.17)
+DEFAULT_INERTIA_DIAGONAL = testbed.INERTIA[:3]
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ import math
 
 import numpy as np
 
+from .. import testbed
 from ..attitude import dcm_to_euler123, euler123_from_elements, euler123_of_quaternion, wrap_angle
 
 __all__ = [
@@ -69,7 +70,7 @@ __all__ = [
 ]
 
 #: Local geomagnetic field in NED, nT (SPEC.md section 3: about 23 100 nT, I = -38 deg, D = -22 deg)
-DEFAULT_M_REF = (16880.0, -6820.0, -14220.0)
+DEFAULT_M_REF = testbed.M_REF
 #: Direction of the specific force at rest in NED: ``-g_ref / |g_ref| = [0, 0, -1]``
 GRAVITY_DIRECTION_REF = (0.0, 0.0, -1.0)
 

@@ -94,6 +94,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .. import testbed
 from ..errors import ParameterError
 
 __all__ = ["TuningSigmas", "TUNINGS", "tuning_sigmas", "mekf_sigmas", "CHAPTER6_MU", "CHAPTER6_NU", "CHAPTER6_DT",
@@ -103,8 +104,8 @@ __all__ = ["TuningSigmas", "TUNINGS", "tuning_sigmas", "mekf_sigmas", "CHAPTER6_
 _DEG = math.pi / 180.0
 
 #: The chapter-6 sensor noise (SPEC.md section 6) and step
-CHAPTER6_MU = (0.322 * _DEG, 0.322 * _DEG, 0.322 * _DEG)
-CHAPTER6_NU = (0.046 * _DEG, 0.046 * _DEG, 0.013 * _DEG)
+CHAPTER6_MU = testbed.MU
+CHAPTER6_NU = testbed.NU
 CHAPTER6_DT = 0.05
 
 

@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .. import testbed
 from ..attitude import euler123_to_quaternion
 from ..errors import ParameterError, require_finite, require_positive
 
@@ -45,9 +46,9 @@ __all__ = [
 ]
 
 #: ``(J_xx, J_yy, J_zz, J_xy, J_xz, J_yz)`` of the document's chapter 6, kg m^2
-DEFAULT_INERTIA = (2.21, 1.91, 2.17, 0.0, 0.0, 0.0)
+DEFAULT_INERTIA = testbed.INERTIA
 #: Torque magnitude per axis at 2 bar (2.21-2.22), N m
-DEFAULT_T_Q = 0.0445
+DEFAULT_T_Q = testbed.T_Q
 #: Largest rotation angle ``|w| h`` (rad) of one Runge-Kutta substep. RK4's local error goes
 #: as the fifth power of it; at 0.02 rad it is about 1e-11, three decades below the 1e-8
 #: required per step, and a 600 s torque-free run keeps energy to about 1e-11.

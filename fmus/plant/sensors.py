@@ -25,6 +25,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from .. import testbed
 from ..attitude import euler123_of_quaternion, wrap_angle
 from ..errors import ParameterError, require_finite, require_nonnegative
 
@@ -43,15 +44,15 @@ __all__ = [
 #: Standard normal numbers drawn per sample
 NOISE_BLOCK = 15
 #: Euler-angle sensor sigmas (phi, theta, psi) of chapter 6, rad
-DEFAULT_NU = (math.radians(0.046), math.radians(0.046), math.radians(0.013))
+DEFAULT_NU = testbed.NU
 #: Gyro noise sigma per axis of chapter 6, rad/s
-DEFAULT_MU = (math.radians(0.322),) * 3
+DEFAULT_MU = testbed.MU
 #: Accelerometer noise sigma, g (matches nu about x and y)
 DEFAULT_ACC_SIGMA = 8e-4
 #: Magnetometer noise sigma, nT (matches nu about z)
 DEFAULT_MAG_SIGMA = 4.0
 #: Reference magnetic field near the site, NED, nT (about 23 100 nT, inclination -38 deg, declination -22 deg)
-DEFAULT_M_REF = (16880.0, -6820.0, -14220.0)
+DEFAULT_M_REF = testbed.M_REF
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,10 @@
   writes a CSV with six decimals, compared with fmpy to that precision; and the SSP of the
   reference loop (``airbearing export-ssp``), which must run and exit cleanly.
 
+* **fmusim** (the Reference FMUs' simulator, built by hand as docs/interop.md says) and the **FMU
+  Compliance Checker**: each FMU alone for 10 s at 50 ms, compared with fmpy to the digits the
+  tool prints; skipped where the tool is not installed (CI).
+
 Each host is started with ``env -i PATH=/usr/bin:/bin`` and must exit with status 0 in 20
 of 20 runs. Either tool missing skips its tests with the reason.
 """
@@ -272,3 +276,41 @@ def _checker_reference(fmu: Path, tmp: Path, times: list[float]) -> np.ndarray:
     slave.terminate()
     slave.fmi2FreeInstance(slave.component)
     return np.array(rows)
+
+
+# -- fmusim (the Reference FMUs' simulator; built by hand: it is on no registry) -------------
+
+@pytest.fixture(scope="module")
+def fmusim() -> Path:
+    """``fmusim``: from $AIRBEARING_FMUSIM or PATH; CI has none (the test skips)."""
+    path = os.environ.get("AIRBEARING_FMUSIM") or shutil.which("fmusim")
+    if not path or not Path(path).is_file():
+        pytest.skip("fmusim is not installed (set AIRBEARING_FMUSIM to it; docs/interop.md says how it was built)")
+    return Path(path)
+
+
+@pytest.mark.parametrize("component", ["plant", "controller", "estimator"])
+def test_fmusim_runs_each_fmu_like_fmpy(fmusim, built_fmus, component, tmp_path):
+    """``fmusim --interface-type cs --stop-time 10 --output-interval 0.05``: exit 0 in 20 of 20
+    runs, the same text every time, and each Real output equal to fmpy's making fmusim's calls
+    (``t_k = k * 0.05``, ``h_k = t_(k+1) - t_k``) as fmusim prints it (``%.16g``)."""
+    fmu = built_fmus[component]
+    out, texts = tmp_path / "out.csv", set()
+    for run in range(RUNS):
+        proc = subprocess.run([str(fmusim), "--interface-type", "cs", "--stop-time", "10", "--output-interval",
+                               "0.05", "--output-file", str(out), str(fmu)], env=dict(EMPTY_ENV),
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, f"run {run}: exit status {proc.returncode}: {proc.stderr[-800:]}"
+        texts.add(out.read_text())
+    assert len(texts) == 1, "the 20 runs wrote different numbers"
+    rows = list(csv.reader(texts.pop().splitlines()))
+    header, body = rows[0], rows[1:]
+    times = [k * 0.05 for k in range(N_STEPS + 1)]
+    assert [float(row[0]) for row in body] == [float(f"{t:.16g}") for t in times], "one row per step from t = 0"
+    md = read_model_description(str(fmu))
+    reference = fmpy_run(fmu, tmp_path / "fmpy", {}, times)
+    for j, variable in enumerate(real_outputs(md)):
+        got = [row[header.index(variable.name)] for row in body]
+        want = [f"{x:.16g}" for x in reference[:, j]]
+        differ = [t for t, g, w in zip(times, got, want) if g != w]
+        assert not differ, f"{component}.{variable.name}: fmusim and fmpy differ first at t = {differ[0]}"

@@ -107,8 +107,7 @@ def cmd_validate(args) -> int:
     from .model_description import load_fmu_info
 
     path = Path(args.fmu)
-    if not path.is_file():
-        raise InputError(f"FMU file {path} does not exist")
+    _require_fmu_file(path)
     load_fmu_info(path, component=path.name)  # a file that is no FMU is one line, not fmpy's traceback
     problems = validate_fmu(str(path))
     if problems:
@@ -250,15 +249,33 @@ def _print_summary(s: dict) -> None:
     print(f"wall time {s['wall_time_s']:.2f} s" + (f" ({rtf:.0f} x real time)" if rtf else ""))
 
 
+def _require_fmu_file(path: Path) -> None:
+    if path.is_dir():
+        raise InputError(f"{path} is a folder; give an .fmu file")
+    if not path.is_file():
+        raise InputError(f"FMU file {path} does not exist")
+
+
+def _output_file(path: Path, what: str, example: str) -> Path:
+    """A file to write, its folder made if missing; one line naming the fix when it is a folder
+    or its folder cannot be made (a path under a file, no permission)."""
+    if path.is_dir():
+        raise InputError(f"{what} {path} is a folder; give the file to write, e.g. {path / example}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{what} {path}: cannot make its folder {path.parent} ({exc.strerror}); "
+                         "give a path in a folder you can write") from None
+    return path
+
+
 def cmd_export_ssp(args) -> int:
     from .experiment import build_system
     from .ssp import write_ssp
 
     scenario = _load(args)
     system, options = build_system(scenario, args.fmu_dir)
-    output = Path(args.output)
-    if output.is_dir():
-        raise InputError(f"{output} is a folder; give the .ssp file to write, e.g. {output / (scenario.name + '.ssp')}")
+    output = _output_file(Path(args.output), "the SSP file", scenario.name + ".ssp")
     path = write_ssp(system, output, options, name=scenario.name)
     print(f"wrote {path} ({', '.join(system.components)}; {len(system.connections)} connections)")
     return EXIT_OK
@@ -324,13 +341,11 @@ def cmd_docs(args) -> int:
 def cmd_regress(args) -> int:
     from .regress import failure_lines, format_table, junit_xml, regress, select_cases
 
-    if args.junit_xml is not None and args.junit_xml.is_dir():
-        raise InputError(f"--junit-xml {args.junit_xml} is a folder; give the report's file name, e.g. "
-                         f"{args.junit_xml / 'regress.xml'}")
+    if args.junit_xml is not None:
+        _output_file(args.junit_xml, "--junit-xml", "regress.xml")
     cases = select_cases(args.path, baseline_dir=args.baselines)
     reports = regress(cases, update=args.update, fmu_dir=args.fmu_dir, log=lambda line: print(line, file=sys.stderr))
     if args.junit_xml is not None:
-        args.junit_xml.parent.mkdir(parents=True, exist_ok=True)
         args.junit_xml.write_text(junit_xml(reports))
     if args.update:
         for rep in reports:
@@ -596,8 +611,7 @@ def cmd_info(args) -> int:
     from .describe import fmu_report
 
     path = Path(args.fmu)
-    if not path.is_file():
-        raise InputError(f"FMU file {path} does not exist")
+    _require_fmu_file(path)
     r = fmu_report(path, validate=not args.no_validate)
     if args.json:
         import json

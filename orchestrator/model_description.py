@@ -122,7 +122,8 @@ def load_fmu_info(path: PathLike, component: str = "?") -> FmuInfo:
 
     path = Path(path).resolve()
     if not path.is_file():
-        raise FmuLoadError(f"component {component!r}: FMU file {path} does not exist", component=component)
+        what = "is a folder, not an .fmu file" if path.is_dir() else "does not exist"
+        raise FmuLoadError(f"component {component!r}: FMU file {path} {what}", component=component)
     stat = path.stat()
     key = (str(path), stat.st_size, stat.st_mtime_ns)
     if key in _INFO_CACHE:

@@ -95,7 +95,7 @@ def _load(args) -> "Scenario":  # noqa: F821
 def cmd_build(args) -> int:
     from fmus.build import ensure_built
 
-    paths = ensure_built(args.out, force=args.force)
+    paths = ensure_built(_out_folder(args.out) if args.out is not None else None, force=args.force)
     for name, path in paths.items():
         print(f"{name}: {path}")
     return EXIT_OK
@@ -456,8 +456,7 @@ def cmd_host_env(args) -> int:
         folder = default_build_dir()
         fmus = [f for f in (folder / f"{s.model_name}.fmu" for s in COMPONENTS.values()) if f.exists()]
     for fmu in fmus:
-        if not fmu.exists():
-            raise UsageError(f"FMU {fmu} does not exist")
+        _require_fmu_file(fmu)
     checks = [check_interpreter(f) for f in fmus] or [check_interpreter(None)]
     if args.json:
         import json

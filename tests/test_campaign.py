@@ -197,3 +197,22 @@ def test_a_worker_without_the_right_versions_is_told_what_is_missing():
                  "need numpy<1", "cannot import no_such_module (ModuleNotFoundError",
                  "pip install 'airbearing==9.9'"):
         assert part in problem, part
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line(built_fmus, fmu_dir, tmp_path, capsys, monkeypatch):
+    """A closed port: exit 1 with one line naming the address and the fix, no traceback, after the timeout."""
+    import socket
+
+    from orchestrator.campaign import execute
+    from orchestrator.cli import main
+
+    with socket.socket() as s:  # a port nobody listens on: bound, then closed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setattr(execute, "SCHEDULER_TIMEOUT", "1s")
+    code = main(["campaign", "--runs", "2", "--scheduler", f"tcp://127.0.0.1:{port}", "--stop-time", "0.5",
+                 "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    assert code == 1 and "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.startswith("airbearing: error: ")]
+    assert len(lines) == 1 and f"--scheduler tcp://127.0.0.1:{port}: no Dask scheduler answered within 1s" in lines[0]

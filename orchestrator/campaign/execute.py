@@ -186,6 +186,10 @@ def _failure(spec: RunSpec, exc: BaseException) -> dict:
             "_wall_time_s": None, "_worker": None}
 
 
+#: how long to wait for an existing Dask scheduler to answer
+SCHEDULER_TIMEOUT = "30s"
+
+
 def _client(workers: int, scheduler: Optional[str]):
     """A Dask client (and the local cluster to close)."""
     import logging
@@ -193,7 +197,11 @@ def _client(workers: int, scheduler: Optional[str]):
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        return Client(scheduler, timeout="30s"), None
+        try:
+            return Client(scheduler, timeout=SCHEDULER_TIMEOUT), None
+        except OSError as exc:  # refused, unreachable or timed out: distributed raises OSError for each
+            raise CampaignError(f"--scheduler {scheduler}: no Dask scheduler answered within {SCHEDULER_TIMEOUT} "
+                                f"({exc.__class__.__name__}); start one (`dask scheduler`) or give its address") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                            dashboard_address=None, silence_logs=logging.ERROR)
     return Client(cluster), cluster

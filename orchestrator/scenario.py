@@ -145,8 +145,13 @@ class Scenario:
         if self.estimator_initial not in ESTIMATOR_INITIAL:
             raise ScenarioError(f"estimator_initial = {self.estimator_initial!r} must be one of "
                                 + ", ".join(ESTIMATOR_INITIAL))
-        if not math.isfinite(self.steady_after):
-            raise ScenarioError(f"steady_after = {self.steady_after!r} must be a finite number of seconds")
+        if not (math.isfinite(self.steady_after) and self.steady_after >= self.start_time):
+            raise ScenarioError(f"steady_after = {self.steady_after!r} must be a finite number of seconds, "
+                                f"not before start_time = {self.start_time}")
+        if (not self.name.strip() or self.name in (".", "..") or any(c in self.name for c in "/\\")
+                or not self.name.isprintable()):
+            raise ScenarioError(f"name = {self.name!r} must be a plain name, without '/' or '\\' (it names "
+                                "the output folder out/<name>)")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)
                                       or not 0 <= self.seed <= 2**31 - 1):
             raise ScenarioError(f"seed = {self.seed!r} must be a whole number from 0 to {2**31 - 1} "
@@ -173,7 +178,8 @@ class Key:
 
 #: every key a scenario file may hold, in the order docs/scenarios.md lists them
 KEYS: tuple[Key, ...] = (
-    Key("name", "string", "", '"scenario"', "name of the run: output folder, plot titles, summary", '"my-run"'),
+    Key("name", "string", "", '"scenario"', ("name of the run: output folder out/<name>, plot titles, summary; a plain name "
+                                             "(no / or \\)"), '"my-run"'),
     Key("description", "string", "", '""', "one line saying what the run is", '"slew of 10 deg about z"'),
     Key("system", "string", "", '"reference"', '"reference" (our loop, from our three FMUs) or the path of an '
         ".ssp file (relative to the scenario file)", '"lab_loop.ssp"'),
@@ -199,8 +205,9 @@ KEYS: tuple[Key, ...] = (
         "disk", "20"),
     Key("max_rows", "integer", "", "5000000", "the most rows a run may record; a run asking for more is refused "
         "before it starts", "20000000"),
-    Key("parameters", "table", "SI", "{}", '"component.variable" = value: numbers in SI or strings with a unit '
-        '("1 deg", "-3 deg/s", "0.5 s"); other strings go to String parameters', '"plant.J_zz" = 2.17'),
+    Key("parameters", "table", "SI", "{}", '"component.variable" = value (or per component: [parameters.plant] '
+        'J_zz = 2.17): numbers in SI or strings with a unit ("1 deg", "-3 deg/s", "0.5 s"); other strings go to '
+        'String parameters', '"plant.J_zz" = 2.17'),
     Key("replace", "table", "", "{}", "component = path of an FMU with the same interface that takes its place",
         'plant = "other_plant.fmu"'),
     Key("mapping", "table", "", "{}", "component = path of a name-mapping TOML for a replacement whose variable "
@@ -254,6 +261,10 @@ def _check_types(data: dict, path: Path) -> dict:
             if not isinstance(value, dict):
                 raise ScenarioError(f"{where}: {key} must be a table ([{key}] or {key} = {{ ... }}), "
                                     f"not {type(value).__name__}")
+            if key == "parameters":  # [parameters.plant] J_xx = 1, or plant.J_xx = 1: "plant.J_xx"
+                value = {(f"{name}.{sub}" if isinstance(item, dict) else name): v
+                         for name, item in value.items()
+                         for sub, v in (item.items() if isinstance(item, dict) else [(None, item)])}
             for name, item in value.items():
                 if isinstance(item, (dict, list)):
                     raise ScenarioError(f"{where}: {key}.{name} = {item!r} must be a number or a string")

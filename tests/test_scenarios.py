@@ -119,12 +119,28 @@ def test_seeds_outside_an_fmi_integer_are_refused(run, tmp_path, seed):
     ('parameters = "plant.J_xx = 2"', r"parameters must be a table"),
     ('stop_tme = 10', r"unknown key\(s\) stop_tme \(did you mean stop_time\?\)"),
     ('algorithm = 3', r"algorithm = 3 must be a string"),
+    ("steady_after = -5", r"steady_after = -5.0 must be a finite number of seconds, not before start_time"),
+    ('name = "../elsewhere"', r"name = '../elsewhere' must be a plain name, without '/'"),
+    ('name = ""', r"name = '' must be a plain name"),
+    ('[parameters.plant]\nJ_xx = [1, 2]', r"parameters.plant.J_xx = \[1, 2\] must be a number or a string"),
 ])
 def test_wrong_keys_and_types_name_the_key(tmp_path, line, message):
     path = tmp_path / "bad.toml"
     path.write_text(line + "\n")
     with pytest.raises(ScenarioError, match=message):
         load_scenario(path)
+
+
+def test_parameters_per_component_equal_the_dotted_names(tmp_path):
+    """[parameters.plant] J_xx = 1, plant.J_xx = 1 under [parameters] and "plant.J_xx" = 1: one scenario."""
+    forms = ['[parameters]\n"plant.J_xx" = 1.5\n"controller.k_db" = "2 deg"\n',
+             '[parameters]\nplant.J_xx = 1.5\ncontroller.k_db = "2 deg"\n',
+             '[parameters.plant]\nJ_xx = 1.5\n[parameters.controller]\nk_db = "2 deg"\n']
+    loaded = []
+    for k, text in enumerate(forms):
+        (tmp_path / f"s{k}.toml").write_text(text)
+        loaded.append(load_scenario(tmp_path / f"s{k}.toml").parameters)
+    assert loaded[0] == loaded[1] == loaded[2] == {"plant.J_xx": 1.5, "controller.k_db": math.radians(2.0)}
 
 
 def test_docs_list_every_scenario_key():

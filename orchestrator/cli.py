@@ -346,7 +346,10 @@ def cmd_regress(args) -> int:
     cases = select_cases(args.path, baseline_dir=args.baselines)
     reports = regress(cases, update=args.update, fmu_dir=args.fmu_dir, log=lambda line: print(line, file=sys.stderr))
     if args.junit_xml is not None:
-        args.junit_xml.write_text(junit_xml(reports))
+        try:
+            args.junit_xml.write_text(junit_xml(reports))
+        except OSError as exc:
+            raise InputError(f"--junit-xml {args.junit_xml}: cannot write the report ({exc.strerror})") from None
     if args.update:
         for rep in reports:
             if rep.error is not None:
@@ -379,10 +382,13 @@ def cmd_campaign(args) -> int:
     from tqdm import tqdm
 
     from .campaign import make_design, parse_vary, run_campaign
+    from .campaign.design import MAX_RUNS
 
     scenario = _load(args)  # the same run options, parsed the same way, as simulate's
-    variations = [parse_vary(s) for s in args.vary or ()]
-    design = make_design(scenario, variations, runs=args.runs, grid=args.grid, campaign_seed=args.campaign_seed)
+    max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
+    variations = [parse_vary(s, max_points=max_runs) for s in args.vary or ()]
+    design = make_design(scenario, variations, runs=args.runs, grid=args.grid, campaign_seed=args.campaign_seed,
+                         max_runs=max_runs)
     out = Path(args.out or f"out/campaign-{scenario.name}")
     trajectories = None
     if args.keep_trajectories is not None:
@@ -585,7 +591,11 @@ def cmd_scenario_show(args) -> int:
     print(f"time {report['start_time_s']} .. {report['stop_time_s']} s, step {report['step_s']} s, "
           f"{report['algorithm']}, order {', '.join(report['order']) if report['order'] else '(derived)'}")
     seeds = report["seeds"]
-    print(f"seed {report['seed']}: " + (", ".join(f"{k} = {v}" for k, v in seeds.items()) if seeds else "none given"))
+    if report["seed"] is None:
+        print("seed: none given")
+    else:
+        print(f"seed {report['seed']}: " + (", ".join(f"{k} = {v}" for k, v in seeds.items()) if seeds else
+                                            "every seed parameter has a value of its own (see below)"))
     init = report["estimator_initial"]
     if init:
         print(f"estimator initial attitude: {init['source']} ("
@@ -805,6 +815,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="'seed' (run i gets seed base+i), NAME=a:b (runs values from a to b), NAME=a:b:n or "
                    "NAME=linspace(a,b,n), NAME=v1,v2,..., NAME=uniform(a,b), NAME=normal(m,s); units like '0.5deg'")
     c.add_argument("--grid", action="store_true", help="combine the grid/list variations as a full factorial")
+    c.add_argument("--max-runs", type=int, default=None, metavar="N",
+                   help="the most runs (and grid points) a campaign holds, checked before it starts "
+                   "(default 100 000: orchestrator.campaign.design.MAX_RUNS)")
     c.add_argument("--campaign-seed", type=int, default=0, help="seed of the random draws (default 0)")
     add_run_options(c)
     c.add_argument("--workers", type=int, default=2, help="local Dask worker processes (0: in this process)")
@@ -879,6 +892,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         print(f"airbearing: error: {message}", file=sys.stderr)
         return EXIT_USAGE if isinstance(exc, UsageError) else EXIT_FAILED
+    except OSError as exc:  # the file system or the network refused: name the file and the reason
+        if args.debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"airbearing: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print("airbearing: interrupted", file=sys.stderr)
         return 130

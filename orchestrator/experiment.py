@@ -185,6 +185,8 @@ def resolve_system(scenario: Scenario, fmu_dir: Optional[Path] = None) -> Resolv
             origins[mapped] = source
     initial = _estimator_initial(system, scenario, origins)
     seeds = assign_seeds(system, scenario.seed, [_map_name(n, mappings) for n in scenario.seed_parameters])
+    # a seed parameter given its own value (scenario parameters, --set, a campaign's --vary) keeps it
+    seeds = {name: value for name, value in seeds.items() if origins.get(name) not in ("scenario", "--set")}
     for name, value in seeds.items():
         system.set_parameter(name, value)
         origins[name] = "seed" if name == primary_seed(seeds) else "seed (derived)"

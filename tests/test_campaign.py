@@ -216,3 +216,20 @@ def test_a_scheduler_that_does_not_answer_is_one_line(built_fmus, fmu_dir, tmp_p
     assert code == 1 and "Traceback" not in err
     lines = [line for line in err.splitlines() if line.startswith("airbearing: error: ")]
     assert len(lines) == 1 and f"--scheduler tcp://127.0.0.1:{port}: no Dask scheduler answered within 1s" in lines[0]
+
+
+def test_design_size_is_checked_before_anything_is_built():
+    """10**8 runs, a grid of 10**12 points, a:b:n with n = 10**9 and seeds past int32: refused at once."""
+    from orchestrator.campaign.design import MAX_RUNS
+
+    scenario = load_scenario(default_scenario_path("FKEq"))
+    with pytest.raises(CampaignError, match=r"the campaign has 100000000 runs, more than it holds \(--max-runs"):
+        make_design(scenario, [], runs=10**8)
+    grid = [parse_vary("plant.J_xx=1:2:1000000", max_points=10**6), parse_vary("plant.J_yy=1:2:1000000", 10**6)]
+    with pytest.raises(CampaignError, match=r"has 1000000000000 runs"):
+        make_design(scenario, grid, grid=True, max_runs=10**6)
+    with pytest.raises(CampaignError, match=r"1000000000 points are more than a campaign holds"):
+        parse_vary("plant.J_xx=linspace(1, 2, 1000000000)")
+    with pytest.raises(CampaignError, match=r"reaches seed 2147483648, past the largest FMI Integer"):
+        make_design(scenario, [parse_vary("seed=2147483647")], runs=2)
+    assert len(make_design(scenario, [], runs=MAX_RUNS + 1, max_runs=MAX_RUNS + 1)) == MAX_RUNS + 1

@@ -104,6 +104,20 @@ def test_a_seed_with_nothing_to_receive_it_is_refused(built_fmus):
     assert assign_seeds(system, None) == {}
 
 
+def test_a_seed_parameter_given_its_own_value_keeps_it(built_fmus, fmu_dir):
+    """--set plant.seed=5 (or a scenario's plant.seed) wins over the scenario's seed, which used to
+    overwrite it silently; the other seed parameters still follow the scenario's seed."""
+    from orchestrator.experiment import resolve_system
+    from orchestrator.scenario import Scenario
+
+    base = Scenario(name="s", seed=1, stop_time=1.0)
+    given = resolve_system(base.with_overrides(cli_parameters={"plant.seed": 5}), fmu_dir)
+    assert given.system.component("plant").parameters["seed"] == 5 and given.origins["plant.seed"] == "--set"
+    assert "plant.seed" not in given.seeds
+    seeded = resolve_system(base, fmu_dir)
+    assert seeded.system.component("plant").parameters["seed"] == 1 and seeded.origins["plant.seed"] == "seed"
+
+
 @pytest.mark.parametrize("seed", [str(2**32 + 1), str(2**80), "-1"])
 def test_seeds_outside_an_fmi_integer_are_refused(run, tmp_path, seed):
     code, out, err = run("simulate", str(_scratch(tmp_path)), "--seed", seed, "--out", str(tmp_path / "o"))

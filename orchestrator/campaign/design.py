@@ -8,6 +8,7 @@ run whenever and wherever it is executed (what :func:`~orchestrator.campaign.run
 from __future__ import annotations
 
 import itertools
+import math
 import re
 import zlib
 from dataclasses import dataclass, field
@@ -16,10 +17,14 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from ..scenario import Scenario, parse_quantity
+from ..seeds import SEED_MAX
 
 from fmus.errors import AirbearingError
 
-__all__ = ["CampaignError", "Variation", "RunSpec", "parse_vary", "make_design", "parse_value"]
+__all__ = ["CampaignError", "Variation", "RunSpec", "parse_vary", "make_design", "parse_value", "MAX_RUNS"]
+
+#: the most runs (and grid points) a campaign holds in memory unless told more (``--max-runs``)
+MAX_RUNS = 100_000
 
 
 class CampaignError(AirbearingError, ValueError):
@@ -83,8 +88,11 @@ class Variation:
         return self.kind == "list"
 
 
-def parse_vary(spec: str) -> Variation:
+def parse_vary(spec: str, max_points: int = MAX_RUNS) -> Variation:
     """Parse one ``--vary`` specification (see the module docstring).
+
+    ``max_points`` bounds the ``n`` of ``a:b:n`` and ``linspace(a, b, n)`` (the values are
+    held in memory).
 
     Raises
     ------
@@ -111,6 +119,7 @@ def parse_vary(spec: str) -> Variation:
             n = parse_value(inner[2])
             if not isinstance(n, int) or n < 1:
                 raise CampaignError(f"--vary {spec!r}: n must be an integer >= 1")
+            _check_points(spec, n, max_points)
             return Variation(name, "list", tuple(np.linspace(_number(inner[0], spec), _number(inner[1], spec),
                                                              n).tolist()), spec)
         if len(inner) != 2:
@@ -129,6 +138,7 @@ def parse_vary(spec: str) -> Variation:
             n = parse_value(parts[2])
             if not isinstance(n, int) or n < 1:
                 raise CampaignError(f"--vary {spec!r}: in a:b:n, n must be an integer >= 1")
+            _check_points(spec, n, max_points)
             return Variation(name, "list", tuple(np.linspace(_number(parts[0], spec), _number(parts[1], spec),
                                                              n).tolist()), spec)
         raise CampaignError(f"--vary {spec!r}: write a:b or a:b:n")
@@ -161,8 +171,14 @@ def _draws(v: Variation, n: int, campaign_seed: int) -> list[float]:
     return rng.normal(v.args[0], v.args[1], n).tolist()
 
 
+def _check_points(spec: str, n: int, max_points: int) -> None:
+    if n > max_points:
+        raise CampaignError(f"--vary {spec!r}: {n} points are more than a campaign holds (--max-runs {max_points}); "
+                            "raise --max-runs if you mean it")
+
+
 def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optional[int] = None,
-                grid: bool = False, campaign_seed: int = 0) -> list[RunSpec]:
+                grid: bool = False, campaign_seed: int = 0, max_runs: int = MAX_RUNS) -> list[RunSpec]:
     """The runs of a campaign.
 
     Parameters
@@ -176,6 +192,8 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
         Full factorial of the list variations.
     campaign_seed : int
         Seed of the random draws.
+    max_runs : int
+        The most runs the design may hold (checked before anything is built).
 
     Raises
     ------
@@ -193,11 +211,13 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
         spread = [v.spec for v in variations if v.kind == "spread"]
         if spread:
             raise CampaignError(f"--grid needs the number of points: write a:b:n instead of {spread[0]!r}")
-        points = list(itertools.product(*[v.args for v in lists])) if lists else [()]
-        n = len(points) * runs
+        n = math.prod(len(v.args) for v in lists) * runs
     else:
-        points = None
         n = runs
+    if n > max_runs:
+        raise CampaignError(f"the campaign has {n} runs, more than it holds (--max-runs {max_runs}); "
+                            "raise --max-runs if you mean it")
+    points = (list(itertools.product(*[v.args for v in lists])) if lists else [()]) if grid else None
     seed_var = next((v for v in variations if v.kind == "seed"), None)
     base = (seed_var.args[0] if seed_var.args[0] is not None else (scenario.seed or 0)) if seed_var else None
     columns: dict[str, list] = {}
@@ -212,6 +232,9 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
                 columns[v.name] = [points[i // runs][j] for i in range(n)]
             else:
                 columns[v.name] = [v.args[i % len(v.args)] for i in range(n)]
+    if base is not None and base + n - 1 > SEED_MAX:
+        raise CampaignError(f"--vary seed from {base} over {n} runs reaches seed {base + n - 1}, past the largest "
+                            f"FMI Integer {SEED_MAX}; start from a smaller seed")
     design = []
     for i in range(n):
         seed = base + i if seed_var else scenario.seed

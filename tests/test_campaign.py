@@ -233,3 +233,11 @@ def test_design_size_is_checked_before_anything_is_built():
     with pytest.raises(CampaignError, match=r"reaches seed 2147483648, past the largest FMI Integer"):
         make_design(scenario, [parse_vary("seed=2147483647")], runs=2)
     assert len(make_design(scenario, [], runs=MAX_RUNS + 1, max_runs=MAX_RUNS + 1)) == MAX_RUNS + 1
+
+
+def test_vary_seed_with_a_seed_parameter_of_its_own_is_refused():
+    """The runs would all draw plant.seed's one stream: refused with the fix."""
+    scenario = load_scenario(default_scenario_path("FKEq")).with_overrides(cli_parameters={"plant.seed": 4})
+    with pytest.raises(CampaignError, match=r"--vary seed varies the run's seed, but plant.seed has a value of its own"):
+        make_design(scenario, [parse_vary("seed")], runs=3)
+    assert len(make_design(scenario, [], runs=3)) == 3

@@ -11,42 +11,94 @@ best of the repeats (the machine is shared; the best is the least disturbed).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fmus.controller.law import BangBangGains, bang_bang_command  # noqa: E402
-from fmus.estimator.ekf import AttitudeFilter, FilterConfig  # noqa: E402
+from fmus.controller.laws import make_law  # noqa: E402
+from fmus.estimator.core import AttitudeEstimator, Sample  # noqa: E402
+from fmus.estimator.ekf import FilterConfig  # noqa: E402
 from fmus.plant.dynamics import AttitudePlant, RigidBody  # noqa: E402
-from fmus.plant.sensors import SensorModel, SensorParameters  # noqa: E402
+from fmus.plant.gas import GasAccount, ValveGas  # noqa: E402
+from fmus.plant.sensors import SensorModel, SensorParameters, euler123_of_state  # noqa: E402
 
 STOP, STEP = 60.0, 0.05
-D = math.pi / 180.0
-ANGLES0 = (-50 * D, 28 * D, 40 * D)
-RATES0 = (-3 * D, 1.5 * D, 5 * D)
 
 
-def run_cores() -> float:
-    """The chapter-6 loop with the plain cores, the same semantics as the Gauss-Seidel master."""
-    body = RigidBody.from_parameters(2.21, 1.91, 2.17, 0.0, 0.0, 0.0, 0.0445)
-    plant = AttitudePlant(body, ANGLES0, RATES0)
-    sensors = SensorModel(SensorParameters(nu=(0.046 * D, 0.046 * D, 0.013 * D), mu=(0.322 * D,) * 3), 1)
-    ekf = AttitudeFilter(FilterConfig.from_tuning("FKEq", "document", "density"), euler0=ANGLES0)
-    gains = BangBangGains.from_parameters(0.140, 0.805, D, 0.0, 0.0445, 2.21)
+def chapter6_parameters() -> tuple[dict, int]:
+    """The chapter-6 scenario's parameter values (SI) as the master sets them (``"component.name" -> value``),
+    and its seed (the plant's, as given)."""
+    from orchestrator.scenario import default_scenario_path, load_scenario
+
+    scenario = load_scenario(default_scenario_path("FKEq"))
+    return dict(scenario.parameters), scenario.seed
+
+
+def run_cores(rows: list | None = None) -> float:
+    """The chapter-6 loop with the plain cores: the calls the three FMUs make, in the Gauss-Seidel order.
+
+    Per step ``t_k = k h``: the estimator's update with the plant's sample at ``t_k`` and every output
+    the master records (quaternion, Euler angles, sigmas, residual), the law's command from the
+    estimate and the gyro, the estimator's propagation, then the plant's step (valves, gas) and its
+    readings at ``t_k+1``. ``rows``, if given, receives per step the values the master records
+    (for the test that this loop is the FMUs' bit for bit). Returns the wall time in s.
+    """
+    p, seed = chapter6_parameters()
+    plant_p = {k[6:]: v for k, v in p.items() if k.startswith("plant.")}
+    est_p = {k[10:]: v for k, v in p.items() if k.startswith("estimator.")}
+    ctl_p = {k[11:]: v for k, v in p.items() if k.startswith("controller.")}
+    body = RigidBody.from_parameters(plant_p["J_xx"], plant_p["J_yy"], plant_p["J_zz"], 0.0, 0.0, 0.0,
+                                     plant_p["T_q"])
+    plant = AttitudePlant(body, (plant_p["phi0"], plant_p["theta0"], plant_p["psi0"]),
+                          (plant_p["w0_x"], plant_p["w0_y"], plant_p["w0_z"]))
+    sensors = SensorModel(SensorParameters(nu=(plant_p["nu_phi"], plant_p["nu_theta"], plant_p["nu_psi"]),
+                                           mu=(plant_p["mu_x"], plant_p["mu_y"], plant_p["mu_z"])), seed)
+    gas = GasAccount(ValveGas.from_parameters(plant_p["T_q"]))
+    config = FilterConfig.from_tuning(est_p["variant"], est_p["tuning"], est_p["q_noise"])
+    estimator = AttitudeEstimator(config, est_p["measurement"],
+                                  euler0=(est_p["phi0"], est_p["theta0"], est_p["psi0"]), b0=(0.0, 0.0, 0.0))
+    law = make_law("bang_bang", ctl_p)  # the scenario gives every bang-bang parameter
+    state = law.initial_state()
+    reference = (0.0, 0.0, 0.0)
+    no_disturbance = (0.0, 0.0, 0.0)
     n = int(round(STOP / STEP))
     start = time.perf_counter()
-    reading = sensors.read(plant.state, 0.0)
+    s = plant.state
+    euler = euler123_of_state(s[0], s[1], s[2], s[3])
+    r = sensors.read(s, 0.0)
     for k in range(n + 1):
-        out = ekf.step(reading.gyro, reading.meas_euler, STEP, k * STEP)
-        u = bang_bang_command(out.euler, reading.gyro, (0.0, 0.0, 0.0), gains)
+        t = k * STEP
+        out = estimator.update(Sample(r.gyro, r.meas_euler, r.acc, r.mag), t)
+        q, w_hat, b, angles, sigma, residual = out.q, out.w_hat, out.b, out.euler, out.sigma, out.residual
+        u, state = law.command(angles, r.gyro, reference, state)
+        if rows is not None:
+            rows.append((t, *s, *euler, *r.meas_euler, *r.gyro, *r.acc, *r.mag, *plant.torque_avg,
+                         *plant.valve_time, *gas.gas, gas.total, *q, *angles, *w_hat, *b, *sigma, *residual, *u))
         if k == n:
             break
-        plant.step(u, (0.0, 0.0, 0.0), STEP)
-        reading = sensors.read(plant.state, STEP)
+        estimator.propagate(STEP, t)
+        plant.step(u, no_disturbance, STEP, gas.torque_scale)
+        gas.draw(u, STEP)
+        s = plant.state
+        euler = euler123_of_state(s[0], s[1], s[2], s[3])
+        r = sensors.read(s, STEP)
     return time.perf_counter() - start
+
+
+#: the master's columns in the order of a row of ``run_cores(rows)``
+CORE_COLUMNS = (["time"] + [f"plant.{n}" for n in ("q_1", "q_2", "q_3", "q_4", "w_x", "w_y", "w_z", "phi", "theta",
+                                                   "psi", "meas_phi", "meas_theta", "meas_psi", "gyro_x", "gyro_y",
+                                                   "gyro_z", "acc_x", "acc_y", "acc_z", "mag_x", "mag_y", "mag_z",
+                                                   "torque_x", "torque_y", "torque_z", "valve_time_x",
+                                                   "valve_time_y", "valve_time_z", "gas_x", "gas_y", "gas_z",
+                                                   "gas_total")]
+                + [f"estimator.{n}" for n in ("q_hat_1", "q_hat_2", "q_hat_3", "q_hat_4", "phi_hat", "theta_hat",
+                                              "psi_hat", "w_hat_x", "w_hat_y", "w_hat_z", "b_hat_x", "b_hat_y",
+                                              "b_hat_z", "sigma_phi", "sigma_theta", "sigma_psi", "res_phi",
+                                              "res_theta", "res_psi")]
+                + [f"controller.u_{a}" for a in "xyz"])
 
 
 def run_master() -> tuple[float, float]:

@@ -64,17 +64,6 @@ UNIT_DEFINITIONS: dict[str, tuple[dict[str, str], dict[str, float]]] = {
 }
 
 
-def _getter(names_by_vr: dict, key: tuple, cast):
-    """``getter(obj) -> list`` of the attributes named for the value references ``key``, or None
-    if one of them is not in ``names_by_vr`` (not of that type)."""
-    try:
-        names = [names_by_vr[vr] for vr in key]
-    except KeyError:
-        return None
-    get = operator.attrgetter(*names) if len(names) > 1 else (lambda obj, n=names[0]: (getattr(obj, n),))
-    return lambda obj: list(map(cast, get(obj)))
-
-
 class ComponentSlave(Fmi2Slave):
     """Base of the project's pythonfmu slaves (abstract: no ``do_step`` of its own)."""
 
@@ -193,11 +182,20 @@ class ComponentSlave(Fmi2Slave):
         getters = tables[table + 1]
         getter = getters.get(key)
         if getter is None:
-            getter = _getter(tables[table], key, cast)
-            if getter is None:
+            names_by_vr = tables[table]
+            try:
+                names = tuple(names_by_vr[vr] for vr in key)
+            except KeyError:
                 return None
-            getters[key] = getter
+            getter = getters[key] = self._value_getter(names, cast)
         return getter(self)
+
+    def _value_getter(self, names: tuple, cast):
+        """``getter(slave) -> list`` of the values of the variables ``names``, each through ``cast``; built
+        once per tuple of value references. This one reads the attributes; a slave whose outputs live in
+        its core overrides it (the attributes stay what pythonfmu's own getters read)."""
+        get = operator.attrgetter(*names) if len(names) > 1 else (lambda obj, n=names[0]: (getattr(obj, n),))
+        return lambda obj: list(map(cast, get(obj)))
 
     def inputs_set(self) -> None:
         """Called after every ``fmi2SetReal``/``fmi2SetInteger``: a slave whose outputs depend on

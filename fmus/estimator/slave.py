@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 
 from pythonfmu.enums import Fmi2Status
 
@@ -63,6 +64,7 @@ class AttitudeEKF(ComponentSlave):
         super().__init__(**kwargs)
         self._estimator: AttitudeEstimator | None = None
         self._out: EstimatorOutputs | None = None  # x(t|t) for the present inputs, None when out of date
+        self._output_attributes = True  # the outputs are attributes (start values now; _invalidate drops them)
         self._t = 0.0  # the current communication point
         self._warned_at: float | None = None  # time of the last "update skipped" warning
         for axis in _AXES:
@@ -180,40 +182,71 @@ class AttitudeEKF(ComponentSlave):
 
     def initialize_component(self) -> None:
         self._estimator = estimator_from_parameters(_Parameters(self))
-        self._out = None
+        self._invalidate()  # from now on the outputs are the estimate (also when no value was set before)
 
     def inputs_set(self) -> None:
         self._invalidate()
 
     def _invalidate(self) -> None:
-        """The outputs are out of date: forget them (the next get makes the update, :meth:`__getattr__`)."""
+        """The outputs are out of date: forget them (the next get makes the update, :meth:`_current`)."""
         d = self.__dict__
         d["_out"] = None
-        pop = d.pop
-        for name in _OUTPUT_NAMES:
-            pop(name, None)
+        if d["_output_attributes"]:  # stored by a read through the attributes (__getattr__)
+            d["_output_attributes"] = False
+            pop = d.pop
+            for name in _OUTPUT_NAMES:
+                pop(name, None)
 
     def __getattr__(self, name: str):
-        # called only for an attribute that is not there: an output forgotten by _invalidate
+        # called only for an attribute that is not there: an output forgotten by _invalidate (pythonfmu's
+        # own getters read the outputs as attributes; fmi_base's fast get_real goes through _value_getter)
         lazy = _LAZY.get(name)
         if lazy is None and name not in _EAGER_SET:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         d = self.__dict__
-        out = self._outputs()
+        out = self._current()
         if out is None:
             return d["_starts"][name]
+        if not d["_output_attributes"]:  # the cheap outputs as plain attributes, for the next reads
+            d["_output_attributes"] = True
+            d.update(zip(_EAGER, (*out.q, *out.w_hat, *out.b, *out.vector_residual, out.heading_residual,
+                                  out.skipped_updates, out.held_gyro_samples, 0 if out.update_made else 1)))
         if lazy is None:
             return d[name]
         value = d[name] = lazy(out)
         return value
 
+    def _value_getter(self, names: tuple, cast):
+        """The fast get of outputs: the values straight from the core's outputs (:meth:`_current`), only the
+        groups asked for computed; the start values before initialisation."""
+        if not all(name in _OUTPUT_PART for name in names):
+            return super()._value_getter(names, cast)
+        parts = tuple(dict.fromkeys(_OUTPUT_PART[name][0] for name in names))
+        offset, at = {}, 0
+        for part in parts:
+            offset[part] = at
+            at += _PART_SIZE[part]
+        index = [offset[_OUTPUT_PART[name][0]] + _OUTPUT_PART[name][1] for name in names]
+        pick = operator.itemgetter(*index) if len(index) > 1 else (lambda flat, i=index[0]: (flat[i],))
+        fetch = tuple(_PARTS[part] for part in parts)
+
+        def getter(slave):
+            out = slave._current()
+            if out is None:
+                starts = slave.__dict__["_starts"]
+                return [cast(starts[name]) for name in names]
+            flat = ()
+            for part in fetch:
+                flat += part(out)
+            return list(map(cast, pick(flat)))
+        return getter
+
     def _set_fmu_state(self, state: dict) -> None:
         self._invalidate()  # the saved state brings its own outputs (or none, if they were out of date)
         super()._set_fmu_state(state)
 
-    def _outputs(self) -> EstimatorOutputs | None:
-        """``x(t|t)`` for the present inputs (the update made now if out of date, its cheap outputs stored
-        as attributes); None before initialisation."""
+    def _current(self) -> EstimatorOutputs | None:
+        """``x(t|t)`` for the present inputs (the update made now if out of date); None before initialisation."""
         d = self.__dict__
         out = d["_out"]
         if out is None:
@@ -225,8 +258,6 @@ class AttitudeEKF(ComponentSlave):
                                                                               d["meas_psi"]),
                                     (d["acc_x"], d["acc_y"], d["acc_z"]), (d["mag_x"], d["mag_y"], d["mag_z"])), t)
             d["_out"] = out
-            d.update(zip(_EAGER, (*out.q, *out.w_hat, *out.b, *out.vector_residual, out.heading_residual,
-                                  out.skipped_updates, out.held_gyro_samples, 0 if out.update_made else 1)))
             if not out.update_made and d["_warned_at"] != t:
                 d["_warned_at"] = t
                 self.log(f"{self.instance_name}: t = {t:.6g} s: measurement not finite, update skipped",
@@ -237,7 +268,7 @@ class AttitudeEKF(ComponentSlave):
         if not step_size > 0.0:
             raise ValueError(f"the communication step {step_size} s is not > 0")
         self._t = float(current_time)
-        self._outputs()  # the update at current_time, if not made yet for the present inputs
+        self._current()  # the update at current_time, if not made yet for the present inputs
         self._estimator.propagate(step_size, current_time)
         self._invalidate()
         self._t = current_time + step_size
@@ -341,3 +372,26 @@ def _lazy_outputs() -> dict:
 
 _LAZY = _lazy_outputs()
 _OUTPUT_NAMES = _EAGER + tuple(_LAZY)
+
+# The fast get (_value_getter): each output is element i of a part of the outputs, a part computed
+# (the lazy ones) only if some output asked for is in it.
+_PARTS = {
+    "q": lambda o: o.q, "euler": lambda o: o.euler, "w_hat": lambda o: o.w_hat, "b": lambda o: o.b,
+    "sigma": lambda o: o.sigma, "residual": lambda o: o.residual, "vector_residual": lambda o: o.vector_residual,
+    "heading": lambda o: (o.heading_residual,),
+    "counts": lambda o: (o.skipped_updates, o.held_gyro_samples, 0 if o.update_made else 1),
+}
+_OUTPUT_PART = {
+    **{f"q_hat_{i}": ("q", i - 1) for i in range(1, 5)},
+    **{f"{a}_hat": ("euler", i) for i, a in enumerate(_ANGLES)},
+    **{f"w_hat_{a}": ("w_hat", i) for i, a in enumerate(_AXES)},
+    **{f"b_hat_{a}": ("b", i) for i, a in enumerate(_AXES)},
+    **{f"sigma_{a}": ("sigma", i) for i, a in enumerate(_ANGLES)},
+    **{f"res_{a}": ("residual", i) for i, a in enumerate(_ANGLES)},
+    **{f"res_acc_{a}": ("vector_residual", i) for i, a in enumerate(_AXES)},
+    **{f"res_mag_{a}": ("vector_residual", 3 + i) for i, a in enumerate(_AXES)},
+    "res_heading": ("heading", 0),
+    "skipped_updates": ("counts", 0), "held_gyro_samples": ("counts", 1), "update_skipped": ("counts", 2),
+}
+_PART_SIZE = {"q": 4, "euler": 3, "w_hat": 3, "b": 3, "sigma": 3, "residual": 3, "vector_residual": 6, "heading": 1,
+              "counts": 3}

@@ -287,7 +287,8 @@ class Slave:
     def _make_writer(self):
         """``write(t)``: copy the links into the input buffers and set them with raw calls."""
         # links between buffers of the same C type in runs of consecutive indices are copied
-        # as one block each (memmove); the others value by value
+        # as one block each (a memoryview slice assignment: a copy of the bytes without a ctypes
+        # call); the others value by value
         blocks, singles, strings = [], [], []
         run = None
         for link in self.links:
@@ -303,20 +304,28 @@ class Slave:
                 continue
             run = [dst, di, src, si, 1]
             blocks.append(run)
-        size = {id(dst): ctypes.sizeof(type(dst)._type_) for dst, *_ in blocks}
-        moves = tuple((ctypes.addressof(dst) + di * size[id(dst)], ctypes.addressof(src) + si * size[id(dst)],
-                       n * size[id(dst)]) for dst, di, src, si, n in blocks)
-        self._write_blocks = blocks  # the buffers whose addresses the moves use
+        moves = tuple((_typed_view(dst), slice(di, di + n), _typed_view(src)[si:si + n])
+                      for dst, di, src, si, n in blocks)
         singles = tuple(singles)
         strings = tuple(strings)
         calls = self._set_calls()
         c = getattr(self, "c", None)
-        memmove = ctypes.memmove
         set_strings = self._set_strings
 
+        if len(calls) == 1 and not singles and not strings:
+            f, vrs, n, values, typ = calls[0]
+
+            def write(t: float) -> None:
+                for dst, where, src in moves:
+                    dst[where] = src
+                status = f(c, vrs, n, values)
+                if status > 1:
+                    raise self.fail(f"fmi2Set{typ}", status, t)
+            return write
+
         def write(t: float) -> None:
-            for dst, src, nbytes in moves:
-                memmove(dst, src, nbytes)
+            for dst, where, src in moves:
+                dst[where] = src
             for dst, di, src, si, to_bool in singles:
                 dst[di] = (1 if src[si] else 0) if to_bool else src[si]
             for f, vrs, n, values, typ in calls:
@@ -328,6 +337,14 @@ class Slave:
                     dst[di] = src[si]
                 set_strings(t)
         return write
+
+
+def _typed_view(values) -> memoryview:
+    """A memoryview of a ctypes array of doubles or ints with that element format (its slices copy bytes)."""
+    return memoryview(values).cast("B").cast(_FORMATS[values._type_])
+
+
+_FORMATS = {ctypes.c_double: "d", ctypes.c_int: "i"}
 
 
 class FmuSlave(Slave):
@@ -399,10 +416,22 @@ class FmuSlave(Slave):
 
     def prepare(self, check_finite: bool, step: float) -> None:
         super().prepare(check_finite, step)
-        self._do_step = self.instance.do_step
+        self.step = self._make_stepper()
+
+    def _make_stepper(self):
+        """``step(t, h)``: ``fmi2DoStep`` with the function and the instance bound once (see :meth:`step`)."""
+        do_step, c, after = self.instance.do_step, self.c, self._stepped
+
+        def step(t: float, h: float) -> Optional[float]:
+            status = do_step(c, t, h, 1)
+            return None if status <= FMI2_WARNING else after(status, t)
+        return step
 
     def step(self, t: float, h: float) -> Optional[float]:
-        status = self._do_step(self.c, t, h, 1)
+        return self._stepped(self.instance.do_step(self.c, t, h, 1), t)
+
+    def _stepped(self, status: int, t: float) -> Optional[float]:
+        """What a step's status means: None, the last successful time of an FMU that ended the run, or raise."""
         if status <= FMI2_WARNING:
             return None
         if status == FMI2_DISCARD:

@@ -1,16 +1,21 @@
 """Speed of the 60-s chapter-6 run: (a) the model cores in one process without FMI,
-(b) the master with the three FMUs. Prints wall times, real-time factors and b/a.
+(b) the master with the three FMUs. Prints CPU times, real-time factors and b/a.
 
-Targets (issue #5, this 2-core machine): (b) at least 400 x faster than real time with
-FMU loading excluded; b/a at most 1.15; loading the three FMUs under 0.5 s.
+(a) is the loop the three FMUs run, through the cores' public API, and computes every
+value the master records (``tests/test_bench_cosim.py`` checks it against the master bit
+for bit). Goals (issue #14, this 2-core machine): (b) at least 700 x faster than real time
+with FMU loading excluded; b/a at most 1.15; loading the three FMUs under 0.5 s (wall).
 
-Run: ``.venv/bin/python benchmarks/bench_cosim.py [--repeat 5]``. Each figure is the
-best of the repeats (the machine is shared; the best is the least disturbed).
+Run: ``.venv/bin/python benchmarks/bench_cosim.py [--repeat 5] [--split]``. Each figure is
+the best of the repeats, a and b interleaved (the machine is shared; the best is the least
+disturbed). ``--split`` adds b/a split into master, slave layer and runtime
+(``bench_runtime.py``'s method).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -25,6 +30,9 @@ from fmus.plant.gas import GasAccount, ValveGas  # noqa: E402
 from fmus.plant.sensors import SensorModel, SensorParameters, euler123_of_state  # noqa: E402
 
 STOP, STEP = 60.0, 0.05
+#: the clock of the figures: CPU time of this process (the loops are single-threaded; other processes on
+#: the shared machine then disturb them less than they disturb the wall clock)
+CLOCK = time.process_time
 
 
 def chapter6_parameters() -> tuple[dict, int]:
@@ -43,7 +51,7 @@ def run_cores(rows: list | None = None) -> float:
     the master records (quaternion, Euler angles, sigmas, residual), the law's command from the
     estimate and the gyro, the estimator's propagation, then the plant's step (valves, gas) and its
     readings at ``t_k+1``. ``rows``, if given, receives per step the values the master records
-    (for the test that this loop is the FMUs' bit for bit). Returns the wall time in s.
+    (for the test that this loop is the FMUs' bit for bit). Returns the CPU time of the loop in s.
     """
     p, seed = chapter6_parameters()
     plant_p = {k[6:]: v for k, v in p.items() if k.startswith("plant.")}
@@ -64,7 +72,7 @@ def run_cores(rows: list | None = None) -> float:
     reference = (0.0, 0.0, 0.0)
     no_disturbance = (0.0, 0.0, 0.0)
     n = int(round(STOP / STEP))
-    start = time.perf_counter()
+    start = CLOCK()
     s = plant.state
     euler = euler123_of_state(s[0], s[1], s[2], s[3])
     r = sensors.read(s, 0.0)
@@ -84,7 +92,7 @@ def run_cores(rows: list | None = None) -> float:
         s = plant.state
         euler = euler123_of_state(s[0], s[1], s[2], s[3])
         r = sensors.read(s, STEP)
-    return time.perf_counter() - start
+    return CLOCK() - start
 
 
 #: the master's columns in the order of a row of ``run_cores(rows)``
@@ -101,46 +109,63 @@ CORE_COLUMNS = (["time"] + [f"plant.{n}" for n in ("q_1", "q_2", "q_3", "q_4", "
                 + [f"controller.u_{a}" for a in "xyz"])
 
 
-def run_master() -> tuple[float, float]:
-    """Wall time of the stepping (first to last row) and of loading up to the first row."""
+def run_master(on_mark=None) -> tuple[float, float]:
+    """CPU time of the stepping (first to last row) and wall time of loading up to the first row.
+
+    ``on_mark(which)``, if given, is called at the first (``"first"``) and last (``"last"``) row.
+    """
     from orchestrator.experiment import build_system
     from orchestrator.master import simulate
     from orchestrator.scenario import default_scenario_path, load_scenario
 
     scenario = load_scenario(default_scenario_path("FKEq"))
-    marks: dict[str, float] = {}
+    marks: dict[str, tuple[float, float]] = {}
     start = time.perf_counter()
     system, options = build_system(scenario)  # reads the three model descriptions
 
     def observer(k: int, n: int, t: float) -> None:
-        if k == 0:
-            marks["first"] = time.perf_counter()
-        elif k == n:
-            marks["last"] = time.perf_counter()
+        if k == 0 or k == n:
+            which = "first" if k == 0 else "last"
+            marks[which] = (CLOCK(), time.perf_counter())
+            if on_mark is not None:
+                on_mark(which)
 
     simulate(system, options, outputs=scenario.outputs, observer=observer)
-    return marks["last"] - marks["first"], marks["first"] - start
+    return marks["last"][0] - marks["first"][0], marks["first"][1] - start
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--split", action="store_true",
+                        help="also split b/a into master, slave layer and runtime (builds and times the runtime's "
+                             "C-host probe first: needs gcc; bench_runtime.py)")
     args = parser.parse_args()
     from fmus.build import ensure_built
 
     ensure_built()
-    a = min(run_cores() for _ in range(args.repeat))
-    runs = [run_master() for _ in range(args.repeat)]
+    # interleaved, best of each: on a shared machine the best is the least disturbed
+    a_runs, runs = [], []
+    for _ in range(args.repeat):
+        a_runs.append(run_cores())
+        runs.append(run_master())
+    a = min(a_runs)
     b = min(r[0] for r in runs)
     load = min(r[1] for r in runs)
-    print(f"chapter-6 run, {STOP:.0f} s at {1 / STEP:.0f} Hz ({int(STOP / STEP)} steps), best of {args.repeat}:")
+    steps = int(round(STOP / STEP))
+    print(f"chapter-6 run, {STOP:.0f} s at {1 / STEP:.0f} Hz ({steps} steps), CPU time, best of {args.repeat} "
+          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores):")
     print(f"(a) cores in one process, no FMI: {a * 1e3:8.1f} ms  {STOP / a:7.0f} x real time  "
-          f"{a / (STOP / STEP) * 1e6:6.1f} us/step")
+          f"{a / steps * 1e6:6.1f} us/step")
     print(f"(b) master with the three FMUs:   {b * 1e3:8.1f} ms  {STOP / b:7.0f} x real time  "
-          f"{b / (STOP / STEP) * 1e6:6.1f} us/step   (target >= 400 x)")
-    print(f"b/a = {b / a:.2f} (target <= 1.15)")
-    print(f"loading the three FMUs (model descriptions, extraction, instantiation, initialisation): "
+          f"{b / steps * 1e6:6.1f} us/step   (goal >= 700 x)")
+    print(f"b/a = {b / a:.2f} (goal <= 1.15)")
+    print(f"loading the three FMUs (model descriptions, extraction, instantiation, initialisation), wall: "
           f"{load * 1e3:.0f} ms (target < 500 ms)")
+    if args.split:
+        from bench_runtime import print_split, runtime_cost_ns
+
+        print_split(max(2, args.repeat), runtime_cost_ns())
     return 0
 
 

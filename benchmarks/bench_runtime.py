@@ -156,50 +156,26 @@ _SLAVE_METHODS = ("setup_experiment", "enter_initialization_mode", "exit_initial
                   "set_boolean", "set_string")
 
 
-def _chapter6_master(observer_extra=None) -> float:
-    """Wall time of the chapter-6 master run's stepping (first to last row), as bench_cosim.py measures it."""
-    import time
-
-    from orchestrator.experiment import build_system
-    from orchestrator.master import simulate
-    from orchestrator.scenario import default_scenario_path, load_scenario
-
-    scenario = load_scenario(default_scenario_path("FKEq"))
-    system, options = build_system(scenario)
-    marks: dict[str, float] = {}
-
-    def observer(k: int, n: int, t: float) -> None:
-        if k == 0:
-            marks["first"] = time.perf_counter()
-            if observer_extra:
-                observer_extra("first")
-        elif k == n:
-            marks["last"] = time.perf_counter()
-            if observer_extra:
-                observer_extra("last")
-
-    simulate(system, options, outputs=scenario.outputs, observer=observer)
-    return marks["last"] - marks["first"]
-
-
 def split_figures(repeat: int, runtime_ns: float) -> dict[str, float]:
-    """The chapter-6 b/a split into master, slave layer and runtime, in us per step.
+    """The chapter-6 b/a split into master, slave layer and runtime, in us of CPU time per step.
 
-    (a) the cores alone (bench_cosim.run_cores); (b) the master's stepping with our FMUs; then
-    the same run with every slave method wrapped by a timer (the slave classes live in this
-    interpreter: the master is a Python host), which gives the time inside the slaves and the
-    number of FMI calls. slave layer = inside - a (less the timers' own cost); runtime = calls x
-    ``runtime_ns`` (the C-host figure of this benchmark); master = b - inside - runtime (the
-    master's Python and ctypes, including ctypes' release and retake of the GIL per call).
+    (a) the cores alone (bench_cosim.run_cores); (b) the master's stepping with our FMUs
+    (bench_cosim.run_master); then the same run with every slave method wrapped by a timer (the
+    slave classes live in this interpreter: the master is a Python host), which gives the time
+    inside the slaves and the number of FMI calls. slave layer = inside - a (less the timers' own
+    cost); runtime = calls x ``runtime_ns`` (the C-host figure of this benchmark); master = b -
+    inside - runtime (the master's Python and ctypes, including ctypes' release and retake of the
+    GIL per call).
     """
-    import time
-
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_cosim import STEP, STOP, run_cores
+    from bench_cosim import CLOCK, STEP, STOP, run_cores, run_master
 
     steps = int(round(STOP / STEP))
-    a = min(run_cores() for _ in range(repeat))
-    b = min(_chapter6_master() for _ in range(repeat))
+    a_runs, b_runs = [], []
+    for _ in range(repeat):
+        a_runs.append(run_cores())
+        b_runs.append(run_master()[0])
+    a, b = min(a_runs), min(b_runs)
     classes = []
     for name, module in list(sys.modules.items()):
         if name.startswith("airbearing_") and name.endswith("_entry"):
@@ -207,7 +183,7 @@ def split_figures(repeat: int, runtime_ns: float) -> dict[str, float]:
                 if isinstance(value, type) and value.__module__ == name:
                     classes.append(value)
     acc = {"inside": 0.0, "calls": 0}
-    clock = time.perf_counter
+    clock = CLOCK
 
     def wrap(cls, method):
         inner = getattr(cls, method)
@@ -231,25 +207,34 @@ def split_figures(repeat: int, runtime_ns: float) -> dict[str, float]:
             return None
 
     probe, n_probe = _Empty(), 200_000
-    plain = min(timeit.repeat(probe.f, number=n_probe, repeat=3)) / n_probe
+
+    def cpu_repeat(fn) -> float:
+        best = float("inf")
+        for _ in range(3):
+            t0 = clock()
+            for _ in range(n_probe):
+                fn()
+            best = min(best, clock() - t0)
+        return best / n_probe
+
+    plain = cpu_repeat(probe.f)
     wrap(_Empty, "f")
     acc.update(inside=0.0, calls=0)
-    wrapped = min(timeit.repeat(probe.f, number=n_probe, repeat=3)) / n_probe
+    wrapped = cpu_repeat(probe.f)
     per_timer = acc["inside"] / acc["calls"] - plain
     per_wrapper = wrapped - plain
     best = None
     for _ in range(repeat):
         marks = {}
 
-        def extra(which):
-            marks[which] = (time.perf_counter(), acc["inside"], acc["calls"])
+        def on_mark(which):
+            marks[which] = (acc["inside"], acc["calls"])
 
-        _chapter6_master(extra)
-        wall = marks["last"][0] - marks["first"][0]
-        inside = marks["last"][1] - marks["first"][1]
-        calls = marks["last"][2] - marks["first"][2]
-        if best is None or wall < best[0]:
-            best = (wall, inside, calls)
+        cpu = run_master(on_mark)[0]
+        inside = marks["last"][0] - marks["first"][0]
+        calls = marks["last"][1] - marks["first"][1]
+        if best is None or cpu < best[0]:
+            best = (cpu, inside, calls)
     for cls, method, inner in originals:
         setattr(cls, method, inner)
     wall, inside, calls = best
@@ -261,6 +246,43 @@ def split_figures(repeat: int, runtime_ns: float) -> dict[str, float]:
     return {"a": a * us, "b": b * us, "b_split": wall * us, "slave_layer": (inside - a) * us,
             "runtime": runtime * us, "master": (wall - inside - runtime) * us, "calls_per_step": calls / steps,
             "classes": len(classes)}
+
+
+def print_split(repeat: int, per_call_ns: float) -> None:
+    """Print :func:`split_figures` (the FMUs are built first if they are not up to date)."""
+    from fmus.build import ensure_built
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_cosim import STEP
+
+    ensure_built()
+    sp = split_figures(repeat, per_call_ns)
+    a = sp["a"]
+    print(f"# chapter-6 run (60 s at 50 ms, our FMUs), CPU time, best of {repeat}, us per step: "
+          f"{sp['calls_per_step']:.1f} FMI calls a step into {sp['classes']} slave classes")
+    print(f"(a) cores {a:.1f}   (b) master {sp['b']:.1f}   b/a = {sp['b'] / a:.2f} (goal <= 1.15); "
+          f"the split's own run: b = {sp['b_split']:.1f} (timers taken off), of which a = {a:.1f} and")
+    for key, label in (("slave_layer", "slave layer (slave classes beyond the cores)"),
+                       ("runtime", f"runtime (calls x {per_call_ns:.0f} ns, the C-host figure)"),
+                       ("master", "master (its Python, fmpy/ctypes, GIL hand-over per call)")):
+        print(f"  {label:<62}{sp[key]:8.1f} us  {sp[key] / a:+.2f} of a")
+    print(f"master at {1e6 * STEP / sp['b']:.0f} x real time (goal >= 700 x)")
+
+
+def runtime_cost_ns(calls: int = 100_000, repeat: int = 3) -> float:
+    """Our runtime's own cost per call (get-20, set-10, doStep averaged), ns: the C host's figure less
+    the probe slave's own methods, best of ``repeat`` (needs gcc)."""
+    from fmus.runtime import build_script_fmu
+
+    if shutil.which("gcc") is None:
+        raise SystemExit("bench_runtime: gcc is not installed (apt-get install gcc)")
+    with tempfile.TemporaryDirectory(prefix="bench_runtime_") as tmp:
+        tmp = Path(tmp)
+        exe = compile_host(tmp)
+        unzip = unpack(build_script_fmu(PROBE, tmp / "airbearing", runtime="airbearing"), tmp / "unzipped")
+        host = [host_figures(exe, *unzip, calls, {"PATH": "/usr/bin:/bin"}) for _ in range(repeat)]
+        slave = [python_figures(min(calls, 200_000))["airbearing"] for _ in range(repeat)]
+    return max(0.0, sum(min(h[i] for h in host) - min(p[i] for p in slave) for i in range(3)) / 3)
 
 
 def main(argv=None) -> int:
@@ -323,21 +345,8 @@ def main(argv=None) -> int:
     print(f"exit status of the Python host process: ours {in_python['airbearing'][6]}, "
           f"pythonfmu {in_python['pythonfmu'][6]}")
     if args.split:
-        from fmus.build import ensure_built
-
-        ensure_built()
         per_call = max(0.0, sum(runs["airbearing"][i] - slave["airbearing"][i] for i in range(3)) / 3)
-        sp = split_figures(max(2, args.repeat), per_call)
-        a = sp["a"]
-        print(f"# chapter-6 run (60 s at 50 ms, our FMUs), best of {max(2, args.repeat)}, us per step: "
-              f"{sp['calls_per_step']:.1f} FMI calls a step into {sp['classes']} slave classes")
-        print(f"(a) cores {a:.1f}   (b) master {sp['b']:.1f}   b/a = {sp['b'] / a:.2f} (target <= 1.15); "
-              f"the split's own run: b = {sp['b_split']:.1f} (timers taken off), of which a = {a:.1f} and")
-        for key, label in (("slave_layer", "slave layer (slave classes beyond the cores)"),
-                           ("runtime", f"runtime (calls x {per_call:.0f} ns, the C-host figure above)"),
-                           ("master", "master (its Python, fmpy/ctypes, GIL hand-over per call)")):
-            print(f"  {label:<62}{sp[key]:8.1f} us  {sp[key] / a:+.2f} of a")
-        print(f"master at {60.0 / (sp['b'] * 1200 * 1e-6):.0f} x real time (goal >= 700 x)")
+        print_split(max(2, args.repeat), per_call)
     if args.simulate:
         sim = simulate_figures(2)
         print("# `airbearing simulate` end to end (results, summary, plots; our runtime), best of 2")

@@ -38,6 +38,13 @@ _KEEP_ALIVE: list = []   # logger callbacks handed to FMUs
 _LOG_ROUTES: dict = {}   # instance name -> message log of the instance with that name
 
 
+def _untyped(function):
+    """The same FMI function with no argument types: called with arguments that are already ctypes
+    objects (the instance as ``c_void_p``, the arrays, ``c_size_t``), ctypes passes them without
+    converting each at every call (about a third of a call's cost)."""
+    return ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(function, ctypes.c_void_p).value)
+
+
 class FmiInstance:
     """One FMU instance through fmpy: extraction folder, raw functions, messages.
 
@@ -116,6 +123,16 @@ class FmiInstance:
         self.get = {"Real": f["fmi2GetReal"], "Integer": f["fmi2GetInteger"], "Boolean": f["fmi2GetBoolean"]}
         self.set = {"Real": f["fmi2SetReal"], "Integer": f["fmi2SetInteger"], "Boolean": f["fmi2SetBoolean"]}
         self.do_step = f["fmi2DoStep"]
+        self.c_arg = ctypes.c_void_p(self.c)
+        self.get_raw = {t: _untyped(fn) for t, fn in self.get.items()}
+        self.set_raw = {t: _untyped(fn) for t, fn in self.set.items()}
+
+    def buffer_calls(self, which: str, buffers: dict) -> tuple:
+        """The per-step ``fmi2Get*`` (``which="get"``) or ``fmi2Set*`` (``"set"``) calls of numeric buffers
+        (type -> object with ``vrs``, ``n``, ``values``): ``(function, *arguments, type)`` each, the
+        arguments converted to ctypes once (call ``function(*arguments)``; the status is returned)."""
+        raw = self.get_raw if which == "get" else self.set_raw
+        return tuple((raw[t], self.c_arg, b.vrs, ctypes.c_size_t(b.n), b.values, t) for t, b in buffers.items())
 
     def setup_experiment(self, t0: float) -> int:
         return self.functions["fmi2SetupExperiment"](self.c, 0, 0.0, t0, 0, 0.0)

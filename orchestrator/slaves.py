@@ -241,7 +241,6 @@ class Slave:
     def _make_reader(self, check: bool, step: float):
         """``read(t)``: every exposed output with one raw call per type, then the finiteness check."""
         calls = self._get_calls()
-        c = getattr(self, "c", None)
         real = self.outputs.get("Real")
         real_np = np.ctypeslib.as_array(real.values) if real is not None else None
         # the finiteness check: one sum per step (a NaN or an infinity makes it non-finite);
@@ -263,7 +262,7 @@ class Slave:
                                        component=name, variable=var, time=t)
 
         if len(calls) == 1 and not strings:
-            f, vrs, n, values, typ = calls[0]
+            f, c, vrs, n, values, typ = calls[0]
 
             def read(t: float) -> None:
                 status = f(c, vrs, n, values)
@@ -274,7 +273,7 @@ class Slave:
             return read
 
         def read(t: float) -> None:
-            for f, vrs, n, values, typ in calls:
+            for f, c, vrs, n, values, typ in calls:
                 status = f(c, vrs, n, values)
                 if status > 1:
                     raise self.fail(f"fmi2Get{typ}", status, t)
@@ -309,11 +308,10 @@ class Slave:
         singles = tuple(singles)
         strings = tuple(strings)
         calls = self._set_calls()
-        c = getattr(self, "c", None)
         set_strings = self._set_strings
 
         if len(calls) == 1 and not singles and not strings:
-            f, vrs, n, values, typ = calls[0]
+            f, c, vrs, n, values, typ = calls[0]
 
             def write(t: float) -> None:
                 for dst, where, src in moves:
@@ -328,7 +326,7 @@ class Slave:
                 dst[where] = src
             for dst, di, src, si, to_bool in singles:
                 dst[di] = (1 if src[si] else 0) if to_bool else src[si]
-            for f, vrs, n, values, typ in calls:
+            for f, c, vrs, n, values, typ in calls:
                 status = f(c, vrs, n, values)
                 if status > 1:
                     raise self.fail(f"fmi2Set{typ}", status, t)
@@ -481,10 +479,10 @@ class FmuSlave(Slave):
 
     # -- raw calls -------------------------------------------------------------------------------
     def _get_calls(self) -> tuple:
-        return tuple((self.instance.get[t], b.vrs, b.n, b.values, t) for t, b in self.outputs.items())
+        return self.instance.buffer_calls("get", self.outputs)
 
     def _set_calls(self) -> tuple:
-        return tuple((self.instance.set[t], b.vrs, b.n, b.values, t) for t, b in self.inputs.items())
+        return self.instance.buffer_calls("set", self.inputs)
 
     def _get_strings(self, t: float) -> None:
         try:

@@ -22,12 +22,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fmus.attitude import euler123_of_quaternion  # noqa: E402
 from fmus.controller.laws import make_law  # noqa: E402
 from fmus.estimator.core import AttitudeEstimator, Sample  # noqa: E402
 from fmus.estimator.ekf import FilterConfig  # noqa: E402
 from fmus.plant.dynamics import AttitudePlant, RigidBody  # noqa: E402
 from fmus.plant.gas import GasAccount, ValveGas  # noqa: E402
-from fmus.plant.sensors import SensorModel, SensorParameters, euler123_of_state  # noqa: E402
+from fmus.plant.sensors import SensorModel, SensorParameters  # noqa: E402
 
 STOP, STEP = 60.0, 0.05
 #: the clock of the figures: CPU time of this process (the loops are single-threaded; other processes on
@@ -74,7 +75,7 @@ def run_cores(rows: list | None = None) -> float:
     n = int(round(STOP / STEP))
     start = CLOCK()
     s = plant.state
-    euler = euler123_of_state(s[0], s[1], s[2], s[3])
+    euler = euler123_of_quaternion(s[0], s[1], s[2], s[3])
     r = sensors.read(s, 0.0)
     for k in range(n + 1):
         t = k * STEP
@@ -90,7 +91,7 @@ def run_cores(rows: list | None = None) -> float:
         plant.step(u, no_disturbance, STEP, gas.torque_scale)
         gas.draw(u, STEP)
         s = plant.state
-        euler = euler123_of_state(s[0], s[1], s[2], s[3])
+        euler = euler123_of_quaternion(s[0], s[1], s[2], s[3])
         r = sensors.read(s, STEP)
     return CLOCK() - start
 

@@ -194,8 +194,23 @@ class ComponentSlave(Fmi2Slave):
         """``getter(slave) -> list`` of the values of the variables ``names``, each through ``cast``; built
         once per tuple of value references. This one reads the attributes; a slave whose outputs live in
         its core overrides it (the attributes stay what pythonfmu's own getters read)."""
-        get = operator.attrgetter(*names) if len(names) > 1 else (lambda obj, n=names[0]: (getattr(obj, n),))
+        if len(names) == 1:
+            return lambda obj, n=names[0]: [cast(getattr(obj, n))]
+        if self._plain_attributes(names) and all(n in self.__dict__ for n in names):
+            # plain instance attributes: read from the instance dictionary (no attribute lookup per name)
+            pick = operator.itemgetter(*names)
+            return lambda obj: list(map(cast, pick(obj.__dict__)))
+        get = operator.attrgetter(*names)
         return lambda obj: list(map(cast, get(obj)))
+
+    @classmethod
+    def _plain_attributes(cls, names) -> bool:
+        """Whether reading and writing ``names`` on an instance is a plain access to its ``__dict__``: no
+        ``__getattribute__``/``__getattr__``/``__setattr__`` of the class's own, no property or other
+        descriptor of those names."""
+        return (cls.__getattribute__ is object.__getattribute__ and cls.__setattr__ is object.__setattr__
+                and getattr(cls, "__getattr__", None) is None
+                and not any(hasattr(type(getattr(cls, n, None)), "__get__") for n in names))
 
     def inputs_set(self) -> None:
         """Called after every ``fmi2SetReal``/``fmi2SetInteger``: a slave whose outputs depend on
@@ -216,9 +231,7 @@ class ComponentSlave(Fmi2Slave):
                 super().set_real(vrs, values)  # raises pythonfmu's TypeError for a non-Real reference
                 self.inputs_set()
                 return
-            cls = type(self)
-            if (cls.__setattr__ is object.__setattr__
-                    and not any(hasattr(type(getattr(cls, n, None)), "__set__") for n in names)):
+            if type(self)._plain_attributes(names):
                 # plain instance attributes (no property, no __setattr__): setattr is a store in __dict__
                 def setter(obj, values, names=tuple(names)):
                     obj.__dict__.update(zip(names, values))

@@ -448,6 +448,7 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
 
     report: dict = {"run": run_name, "source": source, "figures": []}
     comp = None
+    rc = None
     if probe and (summary is not None or ssp is not None):
         rc = run_components(summary, ssp=Path(ssp) if ssp else None, algorithm=algorithm)
         comp = analyse_components(rc, results, options=ProbeOptions(), map_limits=_map_views(results))
@@ -474,6 +475,12 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
         builtin = False
         report["reference_builtin"] = "not computed (reference=False)"
 
+    if rc is not None and "controller" in rc.fmus and Path(rc.fmus["controller"]).is_file():
+        report["law"] = _law_part(rc, ctrl, comp, results, out_dir, run_name)
+        report["figures"] += report["law"].get("figures", [])
+    else:
+        report["law"] = {"law": None, "note": "no controller FMU to read: the law's switching curves, describing "
+                                              "function / linear gain and predicted cycle skipped"}
     if ctrl is not None and maps:
         report["figures"] += plot_probed_phase_planes(maps, ctrl["identified"], out_dir, run=run_name,
                                                       model=ctrl["model_name"], trajectory=results)
@@ -537,6 +544,34 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
     report["figures"] = [f for f in report["figures"] if (out_dir / f).is_file()]
     (out_dir / "analysis.md").write_text(markdown(report))
     return report
+
+
+def _initial_states(results: Optional[dict]) -> list[tuple[float, float]]:
+    """Per axis (angle error, rate) at the run's first row, the chapter-6 start where not recorded."""
+    out = []
+    for i, (ang, x) in enumerate(zip(ANGLES, AXES)):
+        e, w = CHAPTER6_INITIAL_ANGLES[i], CHAPTER6_INITIAL_RATES[i]
+        if results is not None and len(results.get(f"plant.{ang}", ())) and math.isfinite(results[f"plant.{ang}"][0]):
+            ref = next((results[k][0] for k in results if k.endswith(f".{ang}_ref")), 0.0)
+            e, w = float(results[f"plant.{ang}"][0] - ref), float(results[f"plant.w_{x}"][0])
+        out.append((e, w))
+    return out
+
+
+def _law_part(rc, ctrl: Optional[dict], comp: dict, results: Optional[dict], out_dir: Path, run: str) -> dict:
+    """The law section (:mod:`.law_report`), also when the generic probe failed; figures under ``figures``."""
+    from .law_report import analyse_law, plot_law_phase_planes
+
+    section, loops = analyse_law(Path(rc.fmus["controller"]), comp.get("plant"), comp.get("timing"),
+                                 rc.parameters.get("controller", {}), step=rc.step or 0.05,
+                                 initial_states=_initial_states(results))
+    if ctrl is None and section.get("law"):
+        section["note"] = ("the generic probe could not identify this controller (see not_analysed); the law part "
+                           "reads its law parameter and drives the FMU in closed loop instead")
+    if loops:
+        section["figures"] = plot_law_phase_planes(section, loops, out_dir, run=run, model=section["model_name"],
+                                                   trajectory=results)
+    return section
 
 
 def limit_cycle_explanation() -> str:

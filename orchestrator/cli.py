@@ -266,7 +266,7 @@ def cmd_export_ssp(args) -> int:
 
 def cmd_analyse(args) -> int:
     from .analysis import analyse
-    from .analysis.report import headline_lines
+    from .analysis.report import headline_lines, law_lines
 
     source = Path(args.source) if args.source else None
     if source is not None and source.suffix == ".toml":
@@ -294,7 +294,7 @@ def cmd_analyse(args) -> int:
         out = source.parent / f"{source.stem}-analysis"
     report = analyse(source, out, ssp=args.ssp, algorithm=args.algorithm, probe=not args.no_probe,
                      reference=not args.no_reference)
-    for line in headline_lines(report):
+    for line in headline_lines(report) + law_lines(report):
         print(line)
     print(f"wrote {out / 'analysis.json'}, {out / 'analysis.md'} and {len(report.get('figures', []))} plots in {out}")
     return EXIT_OK

@@ -560,7 +560,7 @@ def _initial_states(results: Optional[dict]) -> list[tuple[float, float]]:
 
 def _law_part(rc, ctrl: Optional[dict], comp: dict, results: Optional[dict], out_dir: Path, run: str) -> dict:
     """The law section (:mod:`.law_report`), also when the generic probe failed; figures under ``figures``."""
-    from .law_report import analyse_law, plot_law_phase_planes
+    from .law_report import analyse_law, law_figure_title, plot_law_phase_planes
 
     section, loops = analyse_law(Path(rc.fmus["controller"]), comp.get("plant"), comp.get("timing"),
                                  rc.parameters.get("controller", {}), step=rc.step or 0.05,
@@ -569,7 +569,8 @@ def _law_part(rc, ctrl: Optional[dict], comp: dict, results: Optional[dict], out
         section["note"] = ("the generic probe could not identify this controller (see not_analysed); the law part "
                            "reads its law parameter and drives the FMU in closed loop instead")
     if loops:
-        section["figures"] = plot_law_phase_planes(section, loops, out_dir, run=run, model=section["model_name"],
+        section["figure_title"] = law_figure_title(run, section["law"], section["model_name"])
+        section["figures"] = plot_law_phase_planes(section, loops, out_dir, title=section["figure_title"],
                                                    trajectory=results)
     return section
 

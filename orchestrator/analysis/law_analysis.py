@@ -303,7 +303,8 @@ def saturation_verdict(L, n: int = 4000) -> dict:
     else:
         verdict = ("no limit cycle predicted: the saturation's and dead zone's describing functions lie in [0, 1] "
                    "and the linear loop crosses the negative real axis only right of -1 "
-                   f"({', '.join(f'{c[1]:.3g}' for c in crossings) or 'never'})")
+                   f"({', '.join(f'{c[1]:.3g}' for c in crossings) or 'never'}); the dead band's zero gain leaves "
+                   "the drift between its walls (-1/N -> -inf as the loop does at w -> 0), measured below")
     return {"real_axis_crossings": crossings, "predicted": bool(left), "verdict": verdict}
 
 

@@ -37,7 +37,8 @@ from .limit_cycle import describing_function_analysis, measure_limit_cycle, swit
 from .linear import loop_margins
 from .results import ANGLES, AXES, LoopParameters
 
-__all__ = ["LAW_SKIPPED_PARTS", "read_law", "simulate_fmu_axis", "analyse_law", "plot_law_phase_planes"]
+__all__ = ["LAW_SKIPPED_PARTS", "read_law", "simulate_fmu_axis", "analyse_law", "law_figure_title",
+           "plot_law_phase_planes"]
 
 #: what a controller the analysis does not know loses
 LAW_SKIPPED_PARTS = "the law's switching curves, describing function / linear gain and predicted cycle"
@@ -262,7 +263,12 @@ def _dead_band(law) -> float:
     return law.params.k_db
 
 
-def plot_law_phase_planes(section: dict, loops: Mapping[str, dict], out_dir: Path, *, run: str, model: str,
+def law_figure_title(run: str, law: str, model: str) -> str:
+    """Title of ``law_phase_plane.png``: the run first."""
+    return f"{run}: law {law} of {model}, switching curves from its parameters, closed loop of the FMU"
+
+
+def plot_law_phase_planes(section: dict, loops: Mapping[str, dict], out_dir: Path, *, title: str,
                           trajectory: Optional[Mapping[str, np.ndarray]] = None) -> list[str]:
     """``law_phase_plane.png`` (full view and dead-band zoom per axis) and, for the PWPF, ``pwpf_static.png``.
 
@@ -306,7 +312,7 @@ def plot_law_phase_planes(section: dict, loops: Mapping[str, dict], out_dir: Pat
             ax.set_title(f"axis {x}" + (" - dead band" if row else ""))
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{run}: law {section['law']} of {model}, switching curves from its parameters, closed loop of the FMU")
+    fig.suptitle(title)
     save_figure(fig, out_dir / "law_phase_plane.png")
     written = ["law_phase_plane.png"]
     if isinstance(law, PwpfLaw):
@@ -319,7 +325,7 @@ def plot_law_phase_planes(section: dict, loops: Mapping[str, dict], out_dir: Pat
         ax.set_ylabel("duty cycle")
         ax.legend()
         ax.grid(alpha=0.3)
-        ax.set_title(f"{run}: PWPF static characteristic (closed form) of {model}")
+        ax.set_title(title.split(":")[0] + f": PWPF static characteristic (closed form) of {section['model_name']}")
         save_figure(fig, out_dir / "pwpf_static.png")
         written.append("pwpf_static.png")
     return written

@@ -205,3 +205,34 @@ def markdown(report: dict) -> str:
         L += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     L += ["", "Figures: " + ", ".join(f"`{f}`" for f in report.get("figures", [])), ""]
     return "\n".join(L)
+
+
+def law_lines(report: dict) -> list[str]:
+    """The law part as lines of text: per axis the prediction beside the FMU loop's measured cycle."""
+    law = report.get("law") or {}
+    if not law.get("law") or "axes" not in law:
+        return [f"law: {law.get('note', 'not analysed')}"]
+    lines = [f"law {law['law']} of {law.get('model_name')}: switching curves from its parameters; closed loop of the "
+             f"FMU, noise-free, {law['fmu_loop']['duration_s']:.0f} s per axis"]
+    if law.get("note"):
+        lines.append(f"  note: {law['note']}")
+    for x, a in law["axes"].items():
+        parts = [f"  axis {x}:"]
+        gain = a.get("equivalent_linear_gain")
+        if gain:
+            m = gain["margins"]
+            parts.append(f"linear inside saturation (duty {gain['duty_per_rad']:.4g}/rad, {gain['duty_per_rad_s']:.4g} "
+                         f"s/rad; wn {gain['natural_frequency_rad_s']:.3g} rad/s, zeta {_num(gain['damping'], '.3g')}; "
+                         f"GM {_num(m.get('gain_margin'))}, PM {_num(m.get('phase_margin_deg'), '.4g')} deg);")
+        for verdict in (a.get("describing_function") or {}).values():
+            parts.append(verdict.split(":")[0] + ";")
+        pc, mc, diff = a.get("predicted_cycle"), a.get("measured_cycle") or {}, a.get("difference")
+        pred = (f"{pc['period_s']:.4g} s / {pc['amplitude_deg']:.4g} deg" if pc and "period_s" in pc else "none")
+        meas = (f"{mc['period_s']:.4g} s / {mc['amplitude_deg']:.4g} deg, {mc['firings_per_minute']:.3g} firings/min"
+                if mc.get("valid") else "no cycle (" + mc.get("note", "") + ")")
+        parts.append(f"cycle predicted {pred}, measured {meas}")
+        if diff:
+            parts.append(f"(difference {diff['period_s']:+.3g} s = {100 * diff['period_relative']:+.2g} %, "
+                         f"{diff['amplitude_deg']:+.2g} deg)")
+        lines.append(" ".join(parts))
+    return lines

@@ -165,8 +165,8 @@ def test_pwpf_cycle_predicted_by_the_wall_map_matches_the_fmu_loop(controller_fm
     """Period within 0.2 % and amplitude within 0.005 deg of the nearest stable or neutral predicted cycle.
 
     The measured period is the mean spacing of upward zero crossings on the 0.05 s grid over the
-    second half of 1500 s (about 12 cycles: each crossing is late by less than one step, so the
-    mean is within ~h / 12 = 0.004 s); the prediction averages the wall map over 8 sample phases
+    second half of 1000 s (about 8 cycles: each crossing is late by less than one step, so the
+    mean is within ~h / 8 = 0.006 s); the prediction averages the wall map over 8 sample phases
     where the real cycle has its own sequence of phases (seen: below 0.03 %). A wrong pulse count
     per wall or a wrong filter or plant model moves the period by more than 10 % (the predicted
     cycles of one axis lie 10-60 % apart), so 0.2 % (0.1 s) separates the two. The amplitude is
@@ -184,8 +184,8 @@ def test_pwpf_cycle_predicted_by_the_wall_map_matches_the_fmu_loop(controller_fm
         starts = [(-50 * DEG, -3 * DEG), (28 * DEG, 1.5 * DEG), (40 * DEG, 5 * DEG)]
         for i, (e0, w0) in enumerate(starts):
             alpha = T_Q / J[i]
-            s = simulate_fmu_axis(session, i, e0, w0, alpha, H, 1500.0)
-            m = measure_limit_cycle(s["time"], s["angle"], s["rate"], s["command"], law.params.k_db, after=750.0)
+            s = simulate_fmu_axis(session, i, e0, w0, alpha, H, 1000.0)
+            m = measure_limit_cycle(s["time"], s["angle"], s["rate"], s["command"], law.params.k_db, after=500.0)
             assert m["valid"]
             cycles = [c for c in predict_pwpf_cycle(law.params, alpha)["cycles"] if c["stable"] != "unstable"]
             near = min(cycles, key=lambda c: abs(c["period_s"] - m["period_s"]))
@@ -199,7 +199,7 @@ def test_pwpf_cycle_predicted_by_the_wall_map_matches_the_fmu_loop(controller_fm
 
 @pytest.fixture(scope="module")
 def law_runs(tmp_path_factory, built_fmus, fmu_dir) -> dict[str, Path]:
-    """The chapter-6 manoeuvre under each law, 20 s (the FMU loop of the analysis runs its own 1500 s)."""
+    """The chapter-6 manoeuvre under each law, 20 s (the FMU loop of the analysis runs its own 1000 s)."""
     from orchestrator.experiment import run_scenario
     from orchestrator.scenario import load_scenario
 

@@ -44,7 +44,7 @@ __all__ = ["LAW_SKIPPED_PARTS", "read_law", "simulate_fmu_axis", "analyse_law", 
 LAW_SKIPPED_PARTS = "the law's switching curves, describing function / linear gain and predicted cycle"
 
 #: the FMU closed loop used for the measured cycle (s): several cycles after the transient
-FMU_LOOP_DURATION = 1500.0
+FMU_LOOP_DURATION = 1000.0
 
 
 def read_law(md_parameters: Mapping[str, Any], run_parameters: Mapping[str, Any]):
@@ -89,7 +89,7 @@ def simulate_fmu_axis(session: FmuSession, axis: int, e0: float, w0: float, alph
     At each ``t_k = t0 + k h`` the angle and rate inputs of ``axis`` are set (all others
     held at 0), ``u`` read and ``fmi2DoStep(t_k, h)`` made; the duty cycle is applied from
     the start of the step (:func:`.law_analysis.double_integrator_step`). The session is
-    restored to its saved state first.
+    restored to its saved state first (so every axis starts from the same controller state).
 
     Returns
     -------
@@ -109,7 +109,6 @@ def simulate_fmu_axis(session: FmuSession, axis: int, e0: float, w0: float, alph
         session.step(t0 + k * h, h)
         e_arr[k], w_arr[k], u_arr[k] = e, w, d
         e, w = double_integrator_step(e, w, d, alpha, h)
-    session.save()  # keep the replay log short for controllers restored by replay
     return {"time": t0 + h * np.arange(n), "angle": e_arr, "rate": w_arr, "command": u_arr}
 
 

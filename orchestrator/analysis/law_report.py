@@ -43,6 +43,9 @@ __all__ = ["LAW_SKIPPED_PARTS", "read_law", "simulate_fmu_axis", "analyse_law", 
 #: what a controller the analysis does not know loses
 LAW_SKIPPED_PARTS = "the law's switching curves, describing function / linear gain and predicted cycle"
 
+#: a measured cycle whose periods spread more than this fraction of their mean is "not settled"
+SETTLED_SPREAD = 0.02
+
 #: the FMU closed loop used for the measured cycle (s): several cycles after the transient
 FMU_LOOP_DURATION = 1000.0
 
@@ -238,6 +241,12 @@ def analyse_law(fmu: Path, plant: Optional[dict], timing: Optional[dict], run_pa
         entry = _law_predictions(law, i, alphas[i], h, delay, T_q, J)
         s = loops[x]
         meas = measure_limit_cycle(s["time"], s["angle"], s["rate"], s["command"], k_db, after=0.5 * duration)
+        if meas.get("valid"):
+            lo, hi = meas["period_spread_s"]
+            meas["settled"] = bool(hi - lo <= SETTLED_SPREAD * meas["period_s"])
+            if not meas["settled"]:
+                meas["note"] = (f"periods spread {lo:.3g}-{hi:.3g} s in the window: the loop is still changing cycle, "
+                                "the comparison is of a transient")
         entry["measured_cycle"] = meas
         if isinstance(law, PwpfLaw) and meas.get("valid"):
             near = _nearest(entry["wall_map"]["cycles"], meas["period_s"])

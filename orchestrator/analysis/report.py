@@ -224,12 +224,16 @@ def law_lines(report: dict) -> list[str]:
             parts.append(f"linear inside saturation (duty {gain['duty_per_rad']:.4g}/rad, {gain['duty_per_rad_s']:.4g} "
                          f"s/rad; wn {gain['natural_frequency_rad_s']:.3g} rad/s, zeta {_num(gain['damping'], '.3g')}; "
                          f"GM {_num(m.get('gain_margin'))}, PM {_num(m.get('phase_margin_deg'), '.4g')} deg);")
-        for verdict in (a.get("describing_function") or {}).values():
-            parts.append(verdict.split(":")[0] + ";")
+        for key, verdict in (a.get("describing_function") or {}).items():
+            parts.append(f"DF {key.replace('_', ' ')}: {verdict.split(':')[0]};")
         pc, mc, diff = a.get("predicted_cycle"), a.get("measured_cycle") or {}, a.get("difference")
         pred = (f"{pc['period_s']:.4g} s / {pc['amplitude_deg']:.4g} deg" if pc and "period_s" in pc else "none")
+        if pc and pc.get("period_bounds_s"):
+            pred += f" (period {pc['period_bounds_s'][0]:.3g}-{pc['period_bounds_s'][1]:.3g} s)"
         meas = (f"{mc['period_s']:.4g} s / {mc['amplitude_deg']:.4g} deg, {mc['firings_per_minute']:.3g} firings/min"
                 if mc.get("valid") else "no cycle (" + mc.get("note", "") + ")")
+        if mc.get("valid") and not mc.get("settled", True):
+            meas += " NOT SETTLED (" + mc["note"] + ")"
         parts.append(f"cycle predicted {pred}, measured {meas}")
         if diff:
             parts.append(f"(difference {diff['period_s']:+.3g} s = {100 * diff['period_relative']:+.2g} %, "

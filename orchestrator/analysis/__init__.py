@@ -10,7 +10,10 @@ its own plain-Python loop.
   loop, the steady-state Kalman filter, margins and poles;
 - :mod:`.limit_cycle`: the dead-band limit cycle, predicted (describing function,
   minimum impulse bit, switching-line cap) and measured;
-- :mod:`.results`: reading ``results.csv`` / ``summary.json`` and the input errors.
+- :mod:`.results`: reading ``results.csv`` / ``summary.json`` and the input errors;
+- :mod:`.law_analysis` (no FMI) and :mod:`.law_report`: each control law of the controller
+  FMU from its ``law`` parameter (switching curves, describing function or linear gain, the
+  PWPF's wall-map cycle) beside the FMU in closed loop (issue #20).
 """
 
 from __future__ import annotations
@@ -383,7 +386,10 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
     assembled with the run's algorithm and order (:mod:`.identified_loop`). The analytic
     analysis of the built-in law (:func:`analyse_linear_loop`, :func:`analyse_limit_cycle`)
     is added as the reference when the run's controller is ours, or when nothing can be
-    probed (then labelled as assumed).
+    probed (then labelled as assumed). When the run records a controller FMU, its ``law``
+    parameter selects the law part (:mod:`.law_report`, section ``law``, figures
+    ``law_phase_plane.png`` and for the PWPF ``pwpf_static.png``); a controller without one
+    gets a one-line note there.
 
     Parameters
     ----------

@@ -296,6 +296,8 @@ def test_cli_analyses_a_results_file_and_a_csv_without_summary(runs, tmp_path, c
     assert main(["analyse", str(csv), "--out", str(tmp_path / "a")]) == 0
     printed = capsys.readouterr().out
     assert "OtSaturatedPD probed through FMI" in printed and "axis x: continuous" in printed
+    # a foreign controller: the generic analysis, and one line saying the law part was skipped and why
+    assert "law: controller has no 'law' parameter:" in printed and "skipped" in printed
     assert (tmp_path / "a" / "analysis.md").is_file()
     # a CSV with no summary (as libcosim writes it) and the system's SSP: Jacobi assumed, and said
     lone = tmp_path / "libcosim.csv"

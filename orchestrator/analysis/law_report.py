@@ -27,6 +27,7 @@ from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
+from fmus.controller.law import DEFAULT_T_Q
 from fmus.controller.laws import LAWS, BangBangLaw, PwmPdLaw, PwpfLaw, TimeOptimalLaw, make_law
 from fmus.errors import ParameterError
 
@@ -115,13 +116,10 @@ def simulate_fmu_axis(session: FmuSession, axis: int, e0: float, w0: float, alph
     return {"time": t0 + h * np.arange(n), "angle": e_arr, "rate": w_arr, "command": u_arr}
 
 
-def _alphas(plant: Optional[dict], law, h: float) -> tuple[list[float], str]:
-    if plant is not None:
-        gp = np.asarray(plant["Gamma_pulse"], dtype=float)
-        return [float(gp[3 + i, i]) / h for i in range(3)], "the probed plant's pulse response (Gamma_pulse / h)"
-    if isinstance(law, TimeOptimalLaw):
-        return list(law.params.alpha_true), "the law's own T_q / J_ii (the plant was not probed)"
-    raise ValueError("no plant")
+def _alphas(plant: dict, h: float) -> list[float]:
+    """``alpha`` per axis from the probed plant: a full pulse changes the rate by ``alpha U h`` per ``U``."""
+    gp = np.asarray(plant["Gamma_pulse"], dtype=float)
+    return [float(gp[3 + i, i]) / h for i in range(3)]
 
 
 def _nearest(cycles: Sequence[dict], period: float) -> Optional[dict]:
@@ -212,9 +210,12 @@ def analyse_law(fmu: Path, plant: Optional[dict], timing: Optional[dict], run_pa
         section.update(law=None, note=f"the plant was not probed (no alpha): {LAW_SKIPPED_PARTS} skipped")
         return section, {}
     h = float(step)
-    alphas, alpha_source = _alphas(plant, law, h)
+    alphas = _alphas(plant, h)
+    alpha_source = "the probed plant's pulse response (Gamma_pulse / h)"
     delay = int((timing or {}).get("controller_delay_steps") or 0)
-    T_q = float((plant.get("analytic") or {}).get("T_q_Nm") or run_parameters.get("T_q", 0.0445))
+    # T_q only scales the reported torque gains (the predictions need alpha): our plant's, else the law's
+    T_q = float((plant.get("analytic") or {}).get("T_q_Nm") or run_parameters.get("T_q") or declared.get("T_q")
+                or DEFAULT_T_Q)
     session = FmuSession(Path(fmu), "controller", dict(run_parameters))
     loops: dict = {}
     try:

@@ -197,6 +197,8 @@ def markdown(report: dict) -> str:
                             + (f"{100 * cx['rate_limit_relative_error']:+.3f} %" if cx["rate_limit_relative_error"] is not None else "-"))
     if comp:
         L += ["", "## Our components against their analytic models", ""] + comp
+    if report.get("law") is not None:
+        L += ["", "## The law", ""] + [f"- {ln.strip()}" for ln in law_lines(report)]
     gaps = report.get("not_analysed") or []
     if gaps:
         L += ["", "## Not analysed", ""] + [f"- **{g['component']}**: {g['what']}: {g['why']}" for g in gaps]

@@ -408,8 +408,9 @@ def predict_pwpf_cycle(p: PwpfParameters, alpha: float, *, w_range: Optional[tup
     The crossing of the band at constant speed ``w`` lasts ``2 k_db / w``; each wall maps the
     entry speed to the exit speed ``F(w)`` (:func:`pwpf_wall_map`, averaged over the sample
     phase at the wall). A symmetric cycle has ``F(w*) = w*``; it is an attractor when
-    ``|F'(w*)| < 1``. An asymmetric cycle is a fixed point of ``F o F`` with ``F(w1) = w2 != w1``. Its period is ``2 (2 k_db / w* + t_out)`` and its amplitude the
-    largest ``|e|`` at the wall.
+    ``|F'(w*)| < 1``; its period is ``2 (2 k_db / w* + t_out)`` and its amplitude the largest
+    ``|e|`` at the wall. An asymmetric cycle is a fixed point of ``F o F`` with
+    ``F(w1) = w2 != w1``.
 
     Parameters
     ----------
@@ -439,20 +440,19 @@ def predict_pwpf_cycle(p: PwpfParameters, alpha: float, *, w_range: Optional[tup
     g = F - speeds
     cycles = []
     for k in np.flatnonzero(np.isfinite(g[:-1]) & np.isfinite(g[1:]) & (np.sign(g[:-1]) != np.sign(g[1:]))):
-        a, b = float(speeds[k]), float(speeds[k + 1])
-        ga, gb = g[k], g[k + 1]
+        a, b, ga = float(speeds[k]), float(speeds[k + 1]), g[k]
         for _ in range(40):  # bisection; a jump of F (a pulse more) is not a fixed point
             m = 0.5 * (a + b)
             gm = _mean_map(p, alpha, m, phases)["w_out"] - m
             if np.sign(gm) == np.sign(ga):
                 a, ga = m, gm
             else:
-                b, gb = m, gm
+                b = m
         w_star = 0.5 * (a + b)
         fixed = _mean_map(p, alpha, w_star, phases)
         dw = 1e-3 * w_star
-        slope = (_mean_map(p, alpha, w_star + dw, phases)["w_out"] - _mean_map(p, alpha, w_star - dw, phases)["w_out"]) \
-            / (2.0 * dw)
+        up, down = (_mean_map(p, alpha, w_star + sg * dw, phases)["w_out"] for sg in (1.0, -1.0))
+        slope = (up - down) / (2.0 * dw)
         if abs(fixed["w_out"] - w_star) > 0.02 * w_star:
             continue  # a discontinuity of F, not a fixed point
         cycles.append({"speed_rad_s": w_star, "period_s": 2.0 * (2.0 * p.k_db / w_star + fixed["t_out"]),

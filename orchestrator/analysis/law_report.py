@@ -44,7 +44,7 @@ __all__ = ["LAW_SKIPPED_PARTS", "read_law", "simulate_fmu_axis", "analyse_law", 
 #: what a controller the analysis does not know loses
 LAW_SKIPPED_PARTS = "the law's switching curves, describing function / linear gain and predicted cycle"
 
-#: a measured cycle whose periods spread more than this fraction of their mean is "not settled"
+#: a measured cycle whose mean periods in the last two quarters differ by more than this fraction is "not settled"
 SETTLED_SPREAD = 0.02
 
 #: the FMU closed loop used for the measured cycle (s): several cycles after the transient
@@ -127,11 +127,31 @@ def _nearest(cycles: Sequence[dict], period: float) -> Optional[dict]:
     return min(stable, key=lambda c: abs(c["period_s"] - period)) if stable else None
 
 
+def _measure_settled(s: Mapping[str, np.ndarray], k_db: float, duration: float) -> dict:
+    """The cycle of the second half of an FMU loop, and whether its two quarters agree (``settled``)."""
+    t0 = s["time"][0]
+    meas = measure_limit_cycle(s["time"], s["angle"], s["rate"], s["command"], k_db, after=t0 + 0.5 * duration)
+    if not meas.get("valid"):
+        return meas
+    cut = int(np.searchsorted(s["time"], t0 + 0.75 * duration))
+    quarters = [measure_limit_cycle(*(s[k][:cut] for k in ("time", "angle", "rate", "command")), k_db,
+                                    after=t0 + 0.5 * duration),
+                measure_limit_cycle(s["time"], s["angle"], s["rate"], s["command"], k_db, after=t0 + 0.75 * duration)]
+    if all(q.get("valid") for q in quarters):
+        p3, p4 = quarters[0]["period_s"], quarters[1]["period_s"]
+        meas["settled"] = bool(abs(p4 - p3) <= SETTLED_SPREAD * meas["period_s"])
+        if not meas["settled"]:
+            meas["note"] = (f"mean period {p3:.4g} s in the third quarter, {p4:.4g} s in the fourth: the loop is "
+                            "still changing cycle, the comparison is of a transient")
+    return meas
+
+
 def _law_predictions(law, axis: int, alpha: float, h: float, delay: int, T_q: float, J: float) -> dict:
     """The describing function / linear gain of one axis and what it predicts."""
     if isinstance(law, BangBangLaw):
         g = law.gains
-        params = LoopParameters(k_p=g.k_p, k_d=g.k_d, k_db=g.k_db, T_q=T_q, J=tuple(tuple(J if r == c else 0.0 for c in range(3)) for r in range(3)), dt=h, w_lim=g.w_lim)
+        inertia = tuple(tuple(J if r == c else 0.0 for c in range(3)) for r in range(3))
+        params = LoopParameters(k_p=g.k_p, k_d=g.k_d, k_db=g.k_db, T_q=T_q, J=inertia, dt=h, w_lim=g.w_lim)
         df = describing_function_analysis(params, axis, n_amplitudes=60)
         sl = switching_line_prediction(params, axis)
         return {"describing_function": {k: df[k]["verdict"] for k in ("on_angle", "on_switching_function")},
@@ -241,18 +261,13 @@ def analyse_law(fmu: Path, plant: Optional[dict], timing: Optional[dict], run_pa
         J = T_q / alphas[i]
         entry = _law_predictions(law, i, alphas[i], h, delay, T_q, J)
         s = loops[x]
-        meas = measure_limit_cycle(s["time"], s["angle"], s["rate"], s["command"], k_db, after=0.5 * duration)
-        if meas.get("valid"):
-            lo, hi = meas["period_spread_s"]
-            meas["settled"] = bool(hi - lo <= SETTLED_SPREAD * meas["period_s"])
-            if not meas["settled"]:
-                meas["note"] = (f"periods spread {lo:.3g}-{hi:.3g} s in the window: the loop is still changing cycle, "
-                                "the comparison is of a transient")
+        meas = _measure_settled(s, k_db, duration)
         entry["measured_cycle"] = meas
         if isinstance(law, PwpfLaw) and meas.get("valid"):
             near = _nearest(entry["wall_map"]["cycles"], meas["period_s"])
             if near is not None:
-                entry["predicted_cycle"] = {"by": "wall map: of the stable or neutral cycles predicted, the one nearest the measured period",
+                entry["predicted_cycle"] = {"by": "wall map: of the stable or neutral cycles predicted, the one "
+                                                  "nearest the measured period",
                                             "period_s": near["period_s"], "amplitude_deg": near["amplitude_deg"],
                                             "pulses_per_wall": near["pulses_per_wall"]}
         pc = entry.get("predicted_cycle")

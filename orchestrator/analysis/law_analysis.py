@@ -355,6 +355,18 @@ def _mean_map(p: PwpfParameters, alpha: float, w_in: float, phases: Sequence[flo
             "pulses": sorted({r["pulses"] for r in runs})}
 
 
+def _bisect(fun, a: float, b: float, fa: float, n: int = 40) -> float:
+    """A sign change of ``fun`` in ``[a, b]`` (``fa = fun(a)``), to ``(b - a) / 2^n``."""
+    for _ in range(n):
+        m = 0.5 * (a + b)
+        fm = fun(m)
+        if np.sign(fm) == np.sign(fa):
+            a, fa = m, fm
+        else:
+            b = m
+    return 0.5 * (a + b)
+
+
 #: |F'| within this of 1: a neutral cycle (orbits beside it neither approach nor leave it)
 NEUTRAL_BAND = 0.05
 
@@ -376,15 +388,7 @@ def _period_two_cycles(p: PwpfParameters, alpha: float, speeds: np.ndarray, F: n
     g = np.array([G(float(v)) for v in speeds]) - speeds
     out = []
     for k in np.flatnonzero(np.isfinite(g[:-1]) & np.isfinite(g[1:]) & (np.sign(g[:-1]) != np.sign(g[1:]))):
-        a, b, ga = float(speeds[k]), float(speeds[k + 1]), g[k]
-        for _ in range(40):
-            m = 0.5 * (a + b)
-            gm = G(m) - m
-            if np.sign(gm) == np.sign(ga):
-                a, ga = m, gm
-            else:
-                b = m
-        w1 = 0.5 * (a + b)
+        w1 = _bisect(lambda v: G(v) - v, float(speeds[k]), float(speeds[k + 1]), g[k])
         m1 = _mean_map(p, alpha, w1, phases)
         w2 = m1["w_out"]
         m2 = _mean_map(p, alpha, w2, phases)
@@ -440,15 +444,9 @@ def predict_pwpf_cycle(p: PwpfParameters, alpha: float, *, w_range: Optional[tup
     g = F - speeds
     cycles = []
     for k in np.flatnonzero(np.isfinite(g[:-1]) & np.isfinite(g[1:]) & (np.sign(g[:-1]) != np.sign(g[1:]))):
-        a, b, ga = float(speeds[k]), float(speeds[k + 1]), g[k]
-        for _ in range(40):  # bisection; a jump of F (a pulse more) is not a fixed point
-            m = 0.5 * (a + b)
-            gm = _mean_map(p, alpha, m, phases)["w_out"] - m
-            if np.sign(gm) == np.sign(ga):
-                a, ga = m, gm
-            else:
-                b = m
-        w_star = 0.5 * (a + b)
+        # a sign change of F(w) - w may be a jump of F (one pulse more), checked below
+        w_star = _bisect(lambda v: _mean_map(p, alpha, v, phases)["w_out"] - v, float(speeds[k]),
+                         float(speeds[k + 1]), g[k])
         fixed = _mean_map(p, alpha, w_star, phases)
         dw = 1e-3 * w_star
         up, down = (_mean_map(p, alpha, w_star + sg * dw, phases)["w_out"] for sg in (1.0, -1.0))

@@ -205,8 +205,7 @@ def law_runs(tmp_path_factory, built_fmus, fmu_dir) -> dict[str, Path]:
 
     base = tmp_path_factory.mktemp("law_runs")
     out = {}
-    for law, name in (("bang_bang", "chapter6_fkeq"), ("pwm_pd", "law_pwm_pd"), ("pwpf", "law_pwpf"),
-                      ("time_optimal", "law_time_optimal")):
+    for law, name in (("pwm_pd", "law_pwm_pd"), ("pwpf", "law_pwpf"), ("time_optimal", "law_time_optimal")):
         scenario = load_scenario(_ROOT / "orchestrator" / "scenarios" / f"{name}.toml").with_overrides(stop_time=20.0)
         outcome = run_scenario(scenario, base / law, fmu_dir=fmu_dir, plots=False)
         assert outcome.error is None
@@ -215,8 +214,9 @@ def law_runs(tmp_path_factory, built_fmus, fmu_dir) -> dict[str, Path]:
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("law", ["bang_bang", "pwm_pd", "pwpf", "time_optimal"])
+@pytest.mark.parametrize("law", ["pwm_pd", "pwpf", "time_optimal"])
 def test_cli_analyses_each_law(law, law_runs, tmp_path, capsys):
+    """The CLI on bang_bang is checked in test_analysis_probe.py (its runs are already there)."""
     from orchestrator.cli import main
 
     out = tmp_path / "a"

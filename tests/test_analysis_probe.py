@@ -307,6 +307,14 @@ def test_cli_analyses_a_results_file_and_a_csv_without_summary(runs, tmp_path, c
     printed = capsys.readouterr().out
     assert "timing: jacobi" in printed
     report = json.loads((tmp_path / "libcosim-analysis" / "analysis.json").read_text())
+    # the built-in law (bang_bang, the FMU's default): its part of the analysis, printed and drawn
+    assert "law bang_bang of BangBangController" in printed and "DF on angle: no intersection" in printed
+    law = report["law"]
+    assert law["law"] == "bang_bang" and law["figure_title"].startswith(f"{report['run']}: law bang_bang")
+    assert (tmp_path / "libcosim-analysis" / "law_phase_plane.png").stat().st_size > 20_000
+    for a in law["axes"].values():
+        pc, mc = a["predicted_cycle"], a["measured_cycle"]
+        assert mc["valid"] and pc["period_bounds_s"][0] <= mc["period_s"] <= pc["period_bounds_s"][1]
     assert any("Jacobi" in n for n in report["notes"])
     assert report["timing"]["controller_delay_steps"] == 1
 

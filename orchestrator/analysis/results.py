@@ -27,6 +27,8 @@ from typing import Any, Mapping, Optional, Sequence
 import numpy as np
 
 from fmus.controller.law import DEFAULT_K_D, DEFAULT_K_DB, DEFAULT_K_P, DEFAULT_T_Q, automatic_rate_limit
+from fmus import testbed
+from fmus.plant.dynamics import inertia_matrix
 from fmus.errors import AirbearingError
 
 __all__ = [
@@ -110,7 +112,7 @@ class LoopParameters:
     k_d: float = DEFAULT_K_D
     k_db: float = DEFAULT_K_DB
     T_q: float = DEFAULT_T_Q
-    J: tuple = ((2.21, 0.0, 0.0), (0.0, 1.91, 0.0), (0.0, 0.0, 2.17))
+    J: tuple = tuple(map(tuple, inertia_matrix(*testbed.INERTIA).tolist()))
     dt: float = 0.05
     w_lim: float = 0.0
 

@@ -151,14 +151,15 @@ def _initial_errors(results: Optional[Mapping[str, np.ndarray]]) -> list[float]:
 
 def _compare_controller(identified: dict, params: Mapping[str, Any], info: dict) -> dict:
     """Identified figures of our controller against its parameters (the run's or the FMU's defaults)."""
-    from fmus.controller.law import automatic_rate_limit
+    from fmus.controller.law import (DEFAULT_J_MAX, DEFAULT_K_D, DEFAULT_K_DB, DEFAULT_K_P, DEFAULT_T_Q,
+                                     automatic_rate_limit)
 
     def value(name: str, default: float) -> float:
         v = params.get(name, info.get(name))
         return float(v) if v is not None else default
 
-    k_p, k_d, k_db = value("k_p", 0.140), value("k_d", 0.805), value("k_db", math.radians(1.0))
-    w_lim = value("w_lim", 0.0) or automatic_rate_limit(value("T_q", 0.0445), value("J_max", 2.21))
+    k_p, k_d, k_db = value("k_p", DEFAULT_K_P), value("k_d", DEFAULT_K_D), value("k_db", DEFAULT_K_DB)
+    w_lim = value("w_lim", 0.0) or automatic_rate_limit(value("T_q", DEFAULT_T_Q), value("J_max", DEFAULT_J_MAX))
     out = {"true": {"dead_band_rad": k_db, "switching_slope_per_s": -k_p / k_d, "rate_limit_rad_s": w_lim}}
     for x, e in identified.items():
         if e["kind"] != "relay":

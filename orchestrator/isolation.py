@@ -70,22 +70,17 @@ class WorkerProcess:
         self.name = name
         self.unzipdir = tempfile.mkdtemp(prefix=f"cosim_isolated_{name}_")
         parent, child = socket.socketpair()
-        phase_file = tempfile.TemporaryFile(dir=self.unzipdir)
-        phase_file.truncate(mmap.PAGESIZE)
-        self.phase = mmap.mmap(phase_file.fileno(), mmap.PAGESIZE)
         env = dict(os.environ, TMPDIR=self.unzipdir)
         try:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "orchestrator.isolation_worker", str(child.fileno()),
-                 str(phase_file.fileno()), self.unzipdir],
-                pass_fds=(child.fileno(), phase_file.fileno()), stdin=subprocess.DEVNULL, env=env)
+                [sys.executable, "-m", "orchestrator.isolation_worker", str(child.fileno()), self.unzipdir],
+                pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL, env=env)
         except BaseException:
             parent.close()
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise
         finally:
             child.close()
-            phase_file.close()
         self.conn = wire.Channel(parent)
         #: a request was sent and its reply not read (an interrupted wait): the channel is out of step
         self.busy = False
@@ -94,7 +89,7 @@ class WorkerProcess:
     def wait_hello(self) -> None:
         """Wait until the worker has started (:data:`START_TIMEOUT_S`)."""
         try:
-            hello = bytes(self.conn.recv(START_TIMEOUT_S))
+            hello = self.conn.recv_message(START_TIMEOUT_S)
         except TimeoutError:
             self.kill()
             raise OSError(f"the worker process did not start within {START_TIMEOUT_S:g} s") from None
@@ -115,13 +110,6 @@ class WorkerProcess:
             self.process.wait(10.0)
         except subprocess.TimeoutExpired:  # pragma: no cover - a process SIGKILL does not end
             pass
-
-    def phase_call(self) -> Optional[str]:
-        """The call the worker was in, as it wrote before making it (None if idle)."""
-        code = self.phase[0]
-        if code == wire.SETTING_INPUTS:
-            return wire.SETTING_CALL
-        return wire.CALLS.get(code)
 
     def how_it_ended(self) -> tuple[str, Optional[int], Optional[str]]:
         """``("exited with status 3", 3, None)`` or ``("killed by signal 11, SIGSEGV", None, "SIGSEGV")``."""
@@ -149,15 +137,27 @@ class WorkerProcess:
             self.process.wait(timeout)
         except subprocess.TimeoutExpired:
             self.kill()
-        try:
-            self.phase.close()
-        except (BufferError, ValueError):
-            pass
         shutil.rmtree(self.unzipdir, ignore_errors=True)
 
     def free_only(self) -> None:
         """End a worker kept by a pool (its instances are freed by the worker as it leaves)."""
         self.end()
+
+
+def _shared_block(name: str, size: int) -> tuple[int, mmap.mmap]:
+    """An anonymous shared block (a ``memfd``: no name, no file, gone with its last mapping,
+    however the processes end) of ``size`` bytes: its descriptor and the master's mapping."""
+    if hasattr(os, "memfd_create"):
+        fd = os.memfd_create(f"airbearing-isolated-{name}", os.MFD_CLOEXEC)
+    else:  # pragma: no cover - POSIX without memfd: an unlinked temporary file
+        with tempfile.TemporaryFile() as f:
+            fd = os.dup(f.fileno())
+    try:
+        os.ftruncate(fd, size)
+        return fd, mmap.mmap(fd, size)
+    except BaseException:
+        os.close(fd)
+        raise
 
 
 class IsolatedSlave(Slave):
@@ -181,7 +181,10 @@ class IsolatedSlave(Slave):
         self.step_timeout = step_timeout
         self.worker: Optional[WorkerProcess] = None
         self.loaded = False
-        self._pending = False   # inputs copied here and not yet sent
+        self._shm: Optional[mmap.mmap] = None
+        self._shm_fd: Optional[int] = None
+        self._areas: list = []
+        self._pending = False   # inputs copied here and not yet set
         self._t_write = 0.0
         self._stepped = False   # the last request was a step (no write since)
         self._prefetch = False  # ask for the outputs with every step
@@ -194,25 +197,55 @@ class IsolatedSlave(Slave):
     def key(self) -> tuple:
         return ("isolated",) + InstancePool.key(self.name, self.info)
 
+    def bind(self, outputs: list, inputs: list) -> None:
+        """Allocate the buffers as any slave, then move their arrays into the shared block."""
+        super().bind(outputs, inputs)
+        self._close_block()
+        self._areas, size = wire.layout(self.inputs, self.outputs)
+        self._shm_fd, self._shm = _shared_block(self.name, size)
+        wire.place(self._shm, self._areas, self.inputs, self.outputs)
+
+    def _close_block(self) -> None:
+        if self._shm_fd is not None:
+            os.close(self._shm_fd)
+            self._shm_fd = None
+        # the mapping goes when the buffers that export it go (the recorder may hold them)
+        self._shm = None
+
     # -- the channel -------------------------------------------------------------------------
-    def _request(self, op: int, t: float, h: float = 0.0, flags: int = 0, payload: bytes = b"",
-                 t_read: float = 0.0) -> tuple[int, float, memoryview]:
-        """One round trip: send, wait for the reply (step timeout), raise the worker's error."""
+    def _phase_call(self) -> Optional[str]:
+        """The call the worker was in, as it wrote before making it (None if idle)."""
+        code = self._shm[wire.PHASE_AT]
+        if code == wire.SETTING_INPUTS:
+            return wire.SETTING_CALL
+        return wire.CALLS.get(code)
+
+    def _request(self, op: int, t: float, h: float = 0.0, flags: int = 0, arg=None,
+                 t_read: float = 0.0) -> tuple[int, float, Optional[bytes]]:
+        """One round trip: header, wake-up byte, wait for the reply's (step timeout); raise the worker's error."""
         worker = self.worker
-        call = wire.CALLS[op]
         if self._pending and op not in (wire.LOAD, wire.CLOSE):
             flags |= wire.HAS_INPUTS
-            payload = self._input_bytes()
             self._pending = False
-        message = wire.REQUEST.pack(op, flags, t, h, self._t_write, t_read) + payload
+            if self.string_inputs:
+                arg = list(self.string_in_values)
+        shm = self._shm
+        wire.REQUEST.pack_into(shm, 0, op, flags, t, h, self._t_write, t_read)
         timeout = self.step_timeout
         try:
             worker.busy = True
-            worker.conn.send(message)
-            reply = worker.conn.recv(timeout)
+            if op == wire.LOAD:
+                worker.conn.send_with_fd(bytes((op | wire.MESSAGE,)) + wire.Channel.framed(pickle.dumps(arg)),
+                                         self._shm_fd)
+            elif arg is None:
+                worker.conn.send(bytes((op,)))
+            else:
+                worker.conn.send(bytes((op | wire.MESSAGE,)) + wire.Channel.framed(pickle.dumps(arg)))
+            status = worker.conn.wait(timeout)
+            body = worker.conn.recv_message(timeout) if status & wire.MESSAGE else None
             worker.busy = False
         except TimeoutError:
-            what = worker.phase_call() or call
+            what = self._phase_call() or wire.CALLS[op]
             worker.kill()
             self.failed_status = 4
             raise IsolatedFmuError(
@@ -220,37 +253,25 @@ class IsolatedSlave(Slave):
                 f"t = {t:.6g} s (its process was killed)", component=self.name, time=t, call=what,
                 cause="timeout", signal="SIGKILL") from None
         except (EOFError, OSError):
-            what = worker.phase_call() or call
+            what = self._phase_call() or wire.CALLS[op]
             how, status, sig = worker.how_it_ended()
             self.failed_status = 4
             raise IsolatedFmuError(f"component {self.name!r}: the FMU's process died during {what} at "
                                    f"t = {t:.6g} s ({how})", component=self.name, time=t, call=what,
                                    cause="died", exit_status=status, signal=sig) from None
-        status, out_flags, value = wire.REPLY.unpack_from(reply)
-        body = reply[wire.REPLY.size:]
-        if status == wire.ERROR:
+        if status & ~wire.MESSAGE == wire.ERROR:
             exc = pickle.loads(body)
             if isinstance(exc, StepError) and exc.status is not None:
                 self.failed_status = max(self.failed_status, exc.status)
             else:
                 self.failed_status = max(self.failed_status, 3)
             raise exc
+        out_flags, value = wire.REPLY.unpack_from(shm, wire.REPLY_AT)
         return out_flags, value, body
 
-    def _input_bytes(self) -> bytes:
-        data = b"".join(bytes(b.values) for b in self.inputs.values())
-        if self.string_inputs:
-            data += pickle.dumps(list(self.string_in_values))
-        return data
-
-    def _take_outputs(self, body: memoryview) -> None:
-        off = 0
-        for mv in self._out_views:
-            n = len(mv)
-            mv[:] = body[off:off + n]
-            off += n
+    def _take_strings(self, body: Optional[bytes]) -> None:
         if self.string_outputs:
-            self.string_values[:] = pickle.loads(body[off:])
+            self.string_values[:] = pickle.loads(body)
 
     # -- the protocol ------------------------------------------------------------------------
     def load(self) -> None:
@@ -275,10 +296,12 @@ class IsolatedSlave(Slave):
                                    f"FMU: {exc}", component=self.name) from exc
         self.worker = worker
         spec = {"name": self.name, "path": str(self.info.path), "parameters": dict(self.comp.parameters),
-                "nonfinite_ok": self.comp.nonfinite_ok, "pooled": self.pool is not None,
+                "nonfinite_ok": self.comp.nonfinite_ok, "pooled": self.pool is not None, "areas": self._areas,
                 "outputs": [n for b in self.outputs.values() for n in b.names] + [v.name for v in self.string_outputs],
                 "inputs": [n for b in self.inputs.values() for n in b.names] + [v.name for v in self.string_inputs]}
-        self._request(wire.LOAD, 0.0, payload=pickle.dumps(spec))
+        self._request(wire.LOAD, 0.0, arg=spec)
+        os.close(self._shm_fd)  # the worker has its own descriptor of the block now
+        self._shm_fd = None
         self.loaded = True
 
     def instantiate(self, logging_on: bool) -> None:
@@ -289,10 +312,9 @@ class IsolatedSlave(Slave):
 
     def prepare(self, check_finite: bool, step: float) -> None:
         """The worker's slave checks the outputs; here ``write`` copies the links, ``read`` asks."""
-        self._request(wire.PREPARE, 0.0, payload=pickle.dumps((bool(check_finite), float(step))))
+        self._request(wire.PREPARE, 0.0, arg=(bool(check_finite), float(step)))
         self._h = step
-        self._out_views = [memoryview(b.values).cast("B") for b in self.outputs.values()]
-        copy_links = self._make_writer()  # no raw calls here: the links only
+        copy_links = self._make_writer()  # no raw calls here: the links only, into the shared block
 
         def write(t: float) -> None:
             copy_links(t)
@@ -310,8 +332,8 @@ class IsolatedSlave(Slave):
                     self._fresh = False
                     return
                 self._prefetch = True  # read right after a step: ask with the next steps
-            out_flags, _, body = self._request(wire.READ, t)
-            self._take_outputs(body)
+            _, _, body = self._request(wire.READ, t)
+            self._take_strings(body)
 
         self.write = write
         self.read = read
@@ -333,7 +355,7 @@ class IsolatedSlave(Slave):
         self._stepped = True
         self._fresh = bool(out_flags & wire.HAS_OUTPUTS)
         if self._fresh:
-            self._take_outputs(body)
+            self._take_strings(body)
         elif out_flags & wire.DEFERRED:
             self._deferred = pickle.loads(body)
             if isinstance(self._deferred, StepError) and self._deferred.status is not None:
@@ -349,6 +371,7 @@ class IsolatedSlave(Slave):
         otherwise it frees the instance and leaves (a dead or killed worker is only reaped)."""
         worker = self.worker
         if worker is None:
+            self._close_block()
             return
         keep = self.pool is not None and self.loaded and self.failed_status <= 1
         if worker.busy:  # a wait was interrupted (Ctrl-C): its reply would answer the next request
@@ -364,6 +387,7 @@ class IsolatedSlave(Slave):
             raise
         finally:
             self.worker = None
+            self._close_block()
             if keep:
                 self.pool.give(self.key, worker)
             else:

@@ -402,3 +402,65 @@ def test_a_failed_read_after_a_step_waits_for_the_other_steps(iso_fmus):
     with pytest.raises(IsolatedFmuError, match=r"component 'dies': the FMU's process died during fmi2DoStep at "
                                                r"t = 0.3 s \(exited with status 3\)"):
         simulate(system, opts)
+
+
+def _processes_under(folder: Path) -> list[int]:
+    """Pids of live processes whose command line names ``folder`` (the isolation workers of a run
+    whose TMPDIR it is: their own folder is their last argument)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if str(folder).encode() in cmd and state != "Z":
+            found.append(int(pid))
+    return found
+
+
+@pytest.mark.parametrize("how, status", [("SIGINT to the group", 130), ("SIGTERM", 143)])
+def test_an_isolated_run_stopped_by_a_signal_leaves_no_process_and_no_file(fmu_dir, tmp_path, how, status):
+    """Ctrl-C (SIGINT to the whole process group, which the workers ignore) or SIGTERM to the
+    master in the middle of ``simulate --isolate all``: the run ends as interrupted with its status,
+    every worker ends with it, and nothing is left in its TMPDIR. While it runs, each worker's
+    shared block is an anonymous memfd (no name in /dev/shm or on disk to leave behind)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "simulate", "--stop-time", "3000",
+                             "--isolate", "all", "--no-plots", "--fmu-dir", str(fmu_dir), "--out", str(out)],
+                            cwd=_ROOT, env=dict(os.environ, TMPDIR=str(tmp)), start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        workers: list[int] = []
+        while time.monotonic() < deadline and proc.poll() is None:
+            workers = _processes_under(tmp)
+            if len(workers) == 3 and (out / "results.csv").exists():
+                break
+            time.sleep(0.1)
+        assert len(workers) == 3, proc.stderr.read() if proc.poll() is not None else workers
+        time.sleep(0.5)  # into the steps
+        maps = [Path(f"/proc/{pid}/maps").read_text() for pid in workers]
+        assert all("/memfd:airbearing-isolated-" in m for m in maps)
+        if how == "SIGTERM":
+            proc.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    assert proc.returncode == status, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert summary["isolated"] == ["plant", "estimator", "controller"]
+    deadline = time.monotonic() + 10.0
+    while _processes_under(tmp) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _processes_under(tmp) == []
+    assert sorted(p.name for p in tmp.iterdir()) == []

@@ -2,13 +2,19 @@
 
 Prints, for the 60-s chapter-6 scenario (FKEq, 1200 steps of three FMUs):
 
+0. **A bare round trip.** Reads of the plant's outputs, in process and isolated, one after
+   the other with nothing in between: the channel itself (the header and the wake-up bytes),
+   CPU per read of this process and the worker.
 1. **Per step.** One run in this process with every FMU in the master's process, and with
    1 and 3 FMUs isolated, workers kept between runs (an :class:`InstancePool`: the worker
    start is not counted); the same with the foreign plant ``AirBearingPlantC`` (foreign/,
    a C FMU) in place of ours, in process and isolated. The variants take turns, best of
    ``--repeat`` turns, in wall time and in CPU time (this process and its workers: less
    disturbed by a busy machine, and what bounds a campaign that keeps every core busy).
-   The cost per step is the difference divided by the steps, also per isolated FMU.
+   The cost per step is the difference divided by the steps, also per isolated FMU. A
+   control run in process sleeps 0.1 ms once per step (an observer): what giving up the core
+   once per step costs by itself (the switches, and the caches that other processes use
+   meanwhile), which every round trip that blocks also pays.
 2. **Campaign-like loop.** ``--runs`` campaign runs one after the other in this process
    (:func:`orchestrator.campaign.execute_run`, instances or workers reused from run to run as
    a campaign worker does), with no isolation, with ``default`` isolation (FMUs not built by
@@ -102,6 +108,32 @@ def with_c_plant(job, folder: Path):
                                local_paths=job.local_paths + ((sha, str(path)),))
 
 
+def bare_reads(system, repeat: int, n: int = 5000) -> dict:
+    """CPU seconds per read of the plant's attitude and rates, in process (False) and isolated (True)."""
+    from orchestrator.slaves import make_slave
+
+    info, best = system.info("plant"), {}
+    for isolate in (False, True):
+        comp = dataclasses.replace(system.components["plant"], isolate=isolate)
+        slave = make_slave(comp, info, None, None)
+        slave.bind([info.variables[v] for v in ("phi", "theta", "psi", "w_x", "w_y", "w_z")], [])
+        try:
+            slave.load()
+            slave.instantiate(False)
+            slave.apply_parameters(0.0)
+            slave.prepare(True, 0.05)
+            slave.enter_init(0.0)
+            slave.exit_init(0.0)
+
+            def reads():
+                for _ in range(n):
+                    slave.read(0.0)
+            best[isolate] = min(timed(reads)[1] for _ in range(repeat)) / n
+        finally:
+            slave.close()
+    return best
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=3, help="campaign runs per variant and turn (default 3)")
@@ -123,18 +155,31 @@ def main() -> int:
         jobs["C plant, in process"] = c_job
         jobs["C plant isolated"] = with_isolation(c_job, ["plant"])[0]
     # (variant, its base, isolated FMUs)
-    pairs = [("plant isolated", "in process", 1), ("all 3 isolated", "in process", 3)]
+    pairs = [("plant isolated", "in process", 1), ("all 3 isolated", "in process", 3),
+             ("in process, 0.1-ms sleep a step", "in process", 1)]
     if not args.no_c_plant:
         pairs.append(("C plant isolated", "C plant, in process", 1))
 
+    # 0. a bare round trip
+    print("\n0. a bare round trip (reads of the plant's outputs with nothing in between):")
+    per_read = bare_reads(system_for(job.blueprint, dict(job.local_paths)), args.repeat)
+    print(f"   in process {1e6 * per_read[False]:5.1f} us CPU per read, isolated {1e6 * per_read[True]:5.1f} us "
+          f"(this process + the worker): the round trip adds {1e6 * (per_read[True] - per_read[False]):5.1f} us")
+
     # 1. per step
     print("\n1. one run, instances and workers kept between runs:")
+    jobs["in process, 0.1-ms sleep a step"] = job
     pools = {k: InstancePool() for k in jobs}
+
+    def nap(k, n, t):
+        time.sleep(1e-4)
 
     def run(k):
         j = jobs[k]
         system = system_for(j.blueprint, dict(j.local_paths))
-        return lambda: simulate(copy.deepcopy(system), j.options, outputs=list(j.outputs), pool=pools[k])
+        observer = nap if "sleep" in k else None
+        return lambda: simulate(copy.deepcopy(system), j.options, outputs=list(j.outputs), pool=pools[k],
+                                observer=observer)
     try:
         for k in jobs:
             run(k)()  # warm: start the workers, load the FMUs
@@ -156,8 +201,8 @@ def main() -> int:
     print(f"\n2. campaign runs one after the other in this process (execute_run, reuse; {args.runs} runs a turn):")
     default_job, default_names = with_isolation(job, "default")
     cjobs = {"no isolation": job, f"default {default_names}": default_job}
-    cjobs.update((k, v) for k, v in jobs.items() if k != "in process")
-    bases = {k: b for k, b, _ in pairs}
+    cjobs.update((k, v) for k, v in jobs.items() if k != "in process" and "sleep" not in k)
+    bases = {k: b for k, b, _ in pairs if "sleep" not in k}
     bases[f"default {default_names}"] = "in process"
     names = {"in process": "no isolation"}
 

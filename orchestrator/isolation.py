@@ -5,12 +5,15 @@ master's side. It keeps the same :class:`~orchestrator.slaves.Buffer` objects an
 :class:`~orchestrator.slaves.Link` objects as an in-process slave (so the links, the
 recorder and the two algorithms are unchanged) and turns each protocol call into one
 request to a worker process (:mod:`orchestrator.isolation_worker`) that owns a real
-:class:`~orchestrator.slaves.FmuSlave`. Two things keep a communication step at one round
+:class:`~orchestrator.slaves.FmuSlave`. The buffers' arrays live in a shared block (a
+``memfd``) that the worker's slave uses as its own buffers, so a request is a header in the
+block and one wake-up byte, and its reply one byte (the wire format is in
+:mod:`orchestrator.isolation_worker`). Two things keep a communication step at one round
 trip per slave:
 
-* ``write(t)`` copies the links into the input buffers here and marks them pending; the
-  next request carries them, and the worker sets them before its own call (the FMU sees
-  the calls in the order it would in the master's process);
+* ``write(t)`` copies the links into the input buffers (in the block) and marks them
+  pending; the next request says so, and the worker sets them before its own call (the FMU
+  sees the calls in the order it would in the master's process);
 * ``step`` asks for the outputs after the step in the same request once the slave has seen
   that the master reads it right after stepping (learnt at the first step: the execution's
   pattern is the same at every step), so that read costs no message.

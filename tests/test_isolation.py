@@ -107,6 +107,20 @@ def test_isolated_chain_is_bit_identical(iso_fmus, tmp_path, algorithm):
                                   else np.r_[0.0, 2.5 * b["source.y"][:-1]])
 
 
+def test_a_string_variable_is_read_through_the_channel(iso_fmus, tmp_path):
+    """String values do not live in the shared block: they travel pickled beside the wake-up byte."""
+    opts = SimulationOptions(stop_time=0.3, step=0.1)
+    results = []
+    for isolate in (False, True):
+        system = System()
+        system.add_component("source", iso_fmus["source"], parameters={"label": "s-é"}, isolate=isolate)
+        results.append(simulate(system, opts, outputs=["source.y", "source.label"],
+                                csv_path=tmp_path / f"{isolate}.csv"))
+    assert list(results[0]["source.label"]) == list(results[1]["source.label"]) == ["s-é"] * 4
+    assert results[0]["source.y"].tobytes() == results[1]["source.y"].tobytes()
+    assert (tmp_path / "False.csv").read_bytes() == (tmp_path / "True.csv").read_bytes()
+
+
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
 def test_reference_loop_is_bit_identical_isolated(fmu_dir, algorithm):
     """Our three FMUs on the chapter-6 scenario for 3 s: every column equal bit for bit."""

@@ -104,7 +104,7 @@ class BenchOptions:
     source : str
         ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
-    acc_lp_samples
+    acc_lp_samples, acc_lp_filter
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise and
         the accelerometer's low-pass
         (:class:`fmus.estimator.ekf.FilterConfig`).
@@ -137,6 +137,7 @@ class BenchOptions:
     heading_decoupled: bool = False
     gyro_scale_sigma: float = 0.0
     acc_lp_samples: float = 1.0
+    acc_lp_filter: str = "direction"
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -267,7 +268,7 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "rest_sigma": float(options.rest_sigma), "rest_acc": float(options.rest_acc),
                "heading_decoupled": int(options.heading_decoupled),
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
-               "acc_lp_samples": float(options.acc_lp_samples)}
+               "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
         p[name] = float(v)
     for axis, v in zip(_AXES, bias):
@@ -397,7 +398,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "estimator": {k: params[k] for k in ("variant", "measurement", "tuning", "q_noise", "mag_mode",
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "bias_model",
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
-                                             "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples")},
+                                             "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
+                                             "acc_lp_filter")},
         "alignment": align_report,
         "algorithm": f"gauss-seidel, order {SOURCES[options.source]}, estimator; step = the recording's period",
         "source": ("signal table in the master (component recording)" if options.source == "table"

@@ -86,6 +86,7 @@ from ..errors import AirbearingError
 __all__ = [
     "VARIANTS",
     "Q_NOISE_MODES",
+    "ACC_LP_FILTERS",
     "DEFAULT_S_G",
     "DEFAULT_B_CAL_DEG",
     "DEFAULT_B_CAL",
@@ -102,6 +103,8 @@ VARIANTS = ("FKEq", "FKEqb", "MEKF")
 #: gyro-bias models (MEKF)
 BIAS_MODELS = ("walk", "markov")
 Q_NOISE_MODES = ("step", "density")
+#: what the MEKF's accelerometer low-pass filters (``acc_lp_filter``)
+ACC_LP_FILTERS = ("direction", "vector", "butterworth")
 
 #: Calibrated gyro scale-factor and misalignment matrix (4.4), SPEC.md section 5
 DEFAULT_S_G = (
@@ -177,6 +180,11 @@ class FilterConfig:
     acc_lp_samples : float
         MEKF, vectors: low-pass of the accelerometer direction in the reference frame over
         this many samples (>= 1; 1 = off).
+    acc_lp_filter : str
+        MEKF, vectors, ``acc_lp_samples > 1``: what is low-passed and how (:data:`ACC_LP_FILTERS`):
+        ``direction`` (the unit direction, first order; default), ``vector`` (the specific
+        force itself, first order) or ``butterworth`` (the specific force, second-order
+        Butterworth of time constant ``acc_lp_samples`` samples).
 
     Raises
     ------
@@ -201,6 +209,7 @@ class FilterConfig:
     heading_decoupled: bool = False
     gyro_scale_sigma: float = 0.0
     acc_lp_samples: float = 1.0
+    acc_lp_filter: str = "direction"
 
     def __post_init__(self) -> None:
         require_choice("variant", self.variant, VARIANTS)
@@ -228,6 +237,7 @@ class FilterConfig:
         if v < 1.0:
             raise ParameterError("acc_lp_samples", v, ">= 1 (samples; 1 = off)")
         object.__setattr__(self, "acc_lp_samples", float(v))
+        require_choice("acc_lp_filter", self.acc_lp_filter, ACC_LP_FILTERS)
         require_choice("q_noise", self.q_noise, Q_NOISE_MODES)
         n, m = _N_STATES[self.variant], _N_NOISES[self.variant]
         p0 = _sigmas("P0_sigma", self.P0_sigma, n)
@@ -278,7 +288,7 @@ class FilterConfig:
             Gyro calibration.
         **mekf
             ``bias_model``, ``bias_tau``, ``rest_rate``, ``rest_samples``, ``rest_sigma``,
-            ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples`` (MEKF; any other
+            ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter`` (MEKF; any other
             name is refused).
 
         Raises

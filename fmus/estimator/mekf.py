@@ -83,7 +83,7 @@ from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, Ve
                   _when, rotate, rotation_terms)
 from .measurements import _azimuth, _direction_terms, euler_measurement_and_jacobian
 
-__all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma"]
+__all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma", "butterworth_coefficients"]
 
 #: gyro-bias models of the MEKF
 BIAS_MODELS = ("walk", "markov")
@@ -175,6 +175,9 @@ class MultiplicativeFilter(EstimateAccess):
         self._decoupled = config.heading_decoupled
         self._acc_alpha = 1.0 / config.acc_lp_samples
         self._f_lp = None  # low-passed accelerometer direction in the reference frame (acc_lp_samples)
+        self._lp_direction = config.acc_lp_filter == "direction"
+        self._butter = (butterworth_coefficients(config.acc_lp_samples)
+                        if config.acc_lp_filter == "butterworth" and config.acc_lp_samples > 1.0 else None)
         self._scale_var = config.gyro_scale_sigma ** 2
         self._rest_rate = config.rest_rate
         self._rest_alpha = 1.0 / config.rest_samples
@@ -384,20 +387,25 @@ class MultiplicativeFilter(EstimateAccess):
         psi_res = wrap_angle(self._declination - azimuth)
         ux, uy, uz = fx / nf, fy / nf, fz / nf
         if self._acc_alpha < 1.0:
-            # low-pass of the direction in the reference frame (seen through the prior), back to the body
+            # low-pass in the reference frame (seen through the prior), back to the body
             c11, c12, c13 = eta * eta + e1 * e1 - e2 * e2 - e3 * e3, 2.0 * (e1 * e2 + e3 * eta), 2.0 * (e1 * e3 - e2 * eta)
             c21, c22, c23 = 2.0 * (e1 * e2 - e3 * eta), eta * eta - e1 * e1 + e2 * e2 - e3 * e3, 2.0 * (e2 * e3 + e1 * eta)
             c31, c32, c33 = 2.0 * (e1 * e3 + e2 * eta), 2.0 * (e2 * e3 - e1 * eta), eta * eta - e1 * e1 - e2 * e2 + e3 * e3
-            nx = c11 * ux + c21 * uy + c31 * uz
-            ny = c12 * ux + c22 * uy + c32 * uz
-            nz = c13 * ux + c23 * uy + c33 * uz
+            vx, vy, vz = (ux, uy, uz) if self._lp_direction else (fx, fy, fz)
+            nx = c11 * vx + c21 * vy + c31 * vz
+            ny = c12 * vx + c22 * vy + c32 * vz
+            nz = c13 * vx + c23 * vy + c33 * vz
             lp = self._f_lp
-            if lp is None:
-                lp = (nx, ny, nz)
+            if self._butter is not None:
+                lp = _butterworth_step(self._butter, lp, nx, ny, nz)
+                self._f_lp = lp
             else:
-                a = self._acc_alpha
-                lp = (lp[0] + a * (nx - lp[0]), lp[1] + a * (ny - lp[1]), lp[2] + a * (nz - lp[2]))
-            self._f_lp = lp
+                if lp is None:
+                    lp = (nx, ny, nz)
+                else:
+                    a = self._acc_alpha
+                    lp = (lp[0] + a * (nx - lp[0]), lp[1] + a * (ny - lp[1]), lp[2] + a * (nz - lp[2]))
+                self._f_lp = lp
             bx = c11 * lp[0] + c12 * lp[1] + c13 * lp[2]
             by = c21 * lp[0] + c22 * lp[1] + c23 * lp[2]
             bz = c31 * lp[0] + c32 * lp[1] + c33 * lp[2]
@@ -528,6 +536,40 @@ class MultiplicativeFilter(EstimateAccess):
         if low < 0.0 and low < -1e-12 * sum(d):
             raise CovarianceError(f"{_when(t)}the covariance is not positive after the {where}: "
                                   f"diagonal element {d.index(low) + 1} is {low:.3g}")
+
+
+def butterworth_coefficients(tau_samples: float) -> tuple[float, float, float, float, float]:
+    """``(b0, b1, b2, a1, a2)`` of the second-order Butterworth low-pass of time constant ``tau_samples``.
+
+    Cut-off ``f_c = sqrt(2) / (2 pi tau)`` (per sample; the time constant as VQF states its
+    accelerometer filter's, Laidig and Seel 2023), bilinear transform with pre-warping:
+    ``C = tan(pi f_c)``, ``D = C^2 + sqrt(2) C + 1``, ``b = (C^2, 2 C^2, C^2) / D``,
+    ``a = (2 (C^2 - 1), C^2 - sqrt(2) C + 1) / D``; unit gain at zero frequency.
+    """
+    c = math.tan(math.pi * math.sqrt(2.0) / (2.0 * math.pi * tau_samples))
+    d = c * c + math.sqrt(2.0) * c + 1.0
+    b0 = c * c / d
+    return b0, 2.0 * b0, b0, 2.0 * (c * c - 1.0) / d, (1.0 - math.sqrt(2.0) * c + c * c) / d
+
+
+def _butterworth_step(coeffs, state, x, y, z) -> tuple:
+    """One step of :func:`butterworth_coefficients`' filter (transposed direct form II) on three channels.
+
+    ``state`` is ``(y_x, y_y, y_z, s0_x, .., s1_z)`` or None (the first sample: the filter
+    starts at rest on it, ``y = x``). Returns the new state; its first three are the output.
+    """
+    b0, b1, b2, a1, a2 = coeffs
+    if state is None:
+        # steady state at the input: y = x, s0 = (1 - b0) x, s1 = (b2 - a2) x
+        return (x, y, z, (1.0 - b0) * x, (1.0 - b0) * y, (1.0 - b0) * z, (b2 - a2) * x, (b2 - a2) * y, (b2 - a2) * z)
+    out = []
+    s0, s1 = state[3:6], state[6:9]
+    ys = []
+    for v, p0, p1 in ((x, s0[0], s1[0]), (y, s0[1], s1[1]), (z, s0[2], s1[2])):
+        o = b0 * v + p0
+        ys.append(o)
+        out.append((b1 * v - a1 * o + p1, b2 * v - a2 * o))
+    return (ys[0], ys[1], ys[2], out[0][0], out[1][0], out[2][0], out[0][1], out[1][1], out[2][1])
 
 
 def _reset_jacobian(dx) -> np.ndarray:

@@ -127,6 +127,10 @@ class AttitudeEKF(ComponentSlave):
                            "noise (s |w|)^2 dt added to the attitude variance (0 = off)")
         self.add_parameter("acc_lp_samples", 1.0, "1", "MEKF, vectors: the accelerometer direction low-passed in the "
                            "reference frame over this many samples before the update (1 = off)")
+        self.add_parameter("acc_lp_filter", "direction", None, "MEKF, vectors, acc_lp_samples > 1: direction (the "
+                           "unit direction, first order), vector (the specific force, first order) or butterworth "
+                           "(the specific force, second-order Butterworth, time constant acc_lp_samples samples)",
+                           kind="String")
         self.add_parameter("measurement", "euler", None, "euler (meas_* inputs), accmag (angles from acc_* and "
                            "mag_* by TRIAD) or vectors (the two directions as the measurement)", kind="String")
         self.add_parameter("mag_mode", "full", None, "vectors: full (the magnetometer direction, 3 components) or "
@@ -286,7 +290,8 @@ def estimator_from_parameters(values) -> AttitudeEstimator:
         b_cal=[get(f"b_cal_{a}") for a in _AXES], bias_model=get("bias_model"), bias_tau=get("bias_tau"),
         rest_rate=get("rest_rate"), rest_samples=get("rest_samples"), rest_sigma=get("rest_sigma"),
         rest_acc=get("rest_acc"), heading_decoupled=bool(get("heading_decoupled")),
-        gyro_scale_sigma=get("gyro_scale_sigma"), acc_lp_samples=get("acc_lp_samples"))
+        gyro_scale_sigma=get("gyro_scale_sigma"), acc_lp_samples=get("acc_lp_samples"),
+        acc_lp_filter=get("acc_lp_filter"))
     euler0 = [require_finite(f"{name}0", get(f"{name}0")) for name in _ANGLES]
     b0 = [get(f"b0_{a}") for a in _AXES]
     m_ref = tuple(require_finite(f"m_ref_{a}", get(f"m_ref_{a}")) for a in "ned")

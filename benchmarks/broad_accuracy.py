@@ -174,8 +174,8 @@ def candidates() -> dict[str, dict]:
 
 def _run_candidate(fields: dict):
     fields = dict(fields)
-    sigma = fields.pop("R_sigma", None)
-    return ours(BenchOptions(**fields), **({"R_sigma": sigma} if sigma else {}))
+    sigmas = {name: tuple(fields.pop(name)) for name in ("R_sigma", "Q_sigma", "P0_sigma") if name in fields}
+    return ours(BenchOptions(**fields), **sigmas)
 
 
 def folds(names: list[str], k: int = 3) -> list[list[str]]:

@@ -57,7 +57,7 @@ from .results import CsvWriter
 from fmus.errors import AirbearingError
 
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
-           "bench_system", "run_bench", "run_core", "align_recording",
+           "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "GYRO_TIMINGS",
            "magnetic_north_check", "BenchError", "plot_bench"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
@@ -69,6 +69,9 @@ _AXES = ("x", "y", "z")
 class BenchError(AirbearingError, ValueError):
     """A bench run that cannot be made (bad options, or a recording unusable for them)."""
 
+
+#: which step a gyro sample drives (:class:`BenchOptions` ``gyro_timing``)
+GYRO_TIMINGS = ("start", "end")
 
 #: what feeds the estimator -> the component's name
 SOURCES = {"table": "recording", "fmu": "player"}
@@ -106,8 +109,14 @@ class BenchOptions:
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
     acc_lp_samples, acc_lp_filter
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise and
-        the accelerometer's low-pass
-        (:class:`fmus.estimator.ekf.FilterConfig`).
+        the accelerometer's low-pass (:class:`fmus.estimator.ekf.FilterConfig`).
+    gyro_timing : str
+        :data:`GYRO_TIMINGS`: ``start`` (default: the gyro sample stamped ``t_k`` drives the step
+        ``[t_k, t_k+1)``, the estimator's zero-order hold) or ``end`` (the sample stamped ``t_k``
+        is the rate over ``(t_k-1, t_k]``, as VQF integrates it: it drives the step that ends
+        at ``t_k``, so the source shows it at ``t_k-1``). Either way the attitude at ``t_k``
+        depends on no sample stamped after ``t_k``; with ``end`` the published ``w_hat`` at
+        ``t_k`` is the rate of the sample stamped ``t_k+1``. ``end`` needs ``source = table``.
     """
 
     # defaults: the one setting of docs/bench.md's table chosen for all three BROAD trials
@@ -138,10 +147,16 @@ class BenchOptions:
     gyro_scale_sigma: float = 0.0
     acc_lp_samples: float = 1.0
     acc_lp_filter: str = "direction"
+    gyro_timing: str = "start"
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
             raise BenchError(f"source {self.source!r}: choose one of {', '.join(SOURCES)}")
+        if self.gyro_timing not in GYRO_TIMINGS:
+            raise BenchError(f"gyro_timing {self.gyro_timing!r}: choose one of {', '.join(GYRO_TIMINGS)}")
+        if self.gyro_timing == "end" and self.source != "table":
+            raise BenchError("gyro_timing 'end' shifts the gyro column by one sample, which the RecordingPlayer FMU "
+                             "does not do: use source 'table'")
         if self.measurement not in ("accmag", "vectors"):
             raise BenchError(f"measurement {self.measurement!r}: a recording has accelerometer and magnetometer "
                              "readings, choose accmag or vectors")
@@ -241,6 +256,17 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
     return None, {"still_interval_s": None}
 
 
+def fed_gyro(rec: Recording, options: BenchOptions) -> np.ndarray:
+    """The gyro samples as the estimator sees them, row ``k`` at ``t_k`` (:class:`BenchOptions` ``gyro_timing``).
+
+    ``start``: the recording's; ``end``: advanced by one sample (row ``k`` is the sample stamped
+    ``t_k+1``, which drives the step ``[t_k, t_k+1)``; the last row repeats the last sample).
+    """
+    if options.gyro_timing == "end":
+        return np.vstack((rec.gyro[1:], rec.gyro[-1:]))
+    return rec.gyro
+
+
 def _initial_quaternion(rec: Recording, al: Optional[Alignment]) -> tuple:
     if al is not None:
         return al.q0
@@ -283,12 +309,13 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
 
 
 def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = None, source: str = "fmu",
-                 rec: Optional[Recording] = None) -> System:
+                 rec: Optional[Recording] = None, gyro: Optional[np.ndarray] = None) -> System:
     """Source -> estimator, the gyro, accelerometer and magnetometer connected.
 
     ``source`` ``"fmu"``: the RecordingPlayer FMU reads ``recording`` (component ``player``);
     ``"table"``: the samples of ``rec`` (read from ``recording`` if not given) as a signal
-    table (component ``recording``). Either passes missing samples (NaN) on: the estimator
+    table (component ``recording``; ``gyro``, if given, replaces the recording's gyro
+    columns: :func:`fed_gyro`). Either passes missing samples (NaN) on: the estimator
     holds the gyro or skips the update and counts them, so they are data, not a fault.
     """
     from fmus.build import ensure_built
@@ -301,8 +328,8 @@ def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = No
                              nonfinite_ok=True)
     else:
         rec = rec if rec is not None else read_recording(recording)
-        columns = {f"{sensor}_{axis}": getattr(rec, sensor)[:, i] for sensor in _SENSOR_UNITS
-                   for i, axis in enumerate(_AXES)}
+        data = {"gyro": rec.gyro if gyro is None else gyro, "acc": rec.acc, "mag": rec.mag}
+        columns = {f"{sensor}_{axis}": data[sensor][:, i] for sensor in _SENSOR_UNITS for i, axis in enumerate(_AXES)}
         system.add_table(name, rec.time, columns, units={c: _SENSOR_UNITS[c.split("_")[0]] for c in columns},
                          nonfinite_ok=True, description=f"recording {Path(str(recording)).name}")
     system.add_component("estimator", paths["estimator"], parameters=parameters)
@@ -375,7 +402,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                          f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
     al, align_report = align_recording(rec, options)
     params = estimator_parameters(rec, options, al)
-    system = bench_system(Path(recording), params, fmu_dir, options.source, rec)
+    system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]
     n = len(rec)
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
@@ -399,7 +426,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "bias_model",
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
-                                             "acc_lp_filter")},
+                                             "acc_lp_filter")} | {"gyro_timing": options.gyro_timing},
         "alignment": align_report,
         "algorithm": f"gauss-seidel, order {SOURCES[options.source]}, estimator; step = the recording's period",
         "source": ("signal table in the master (component recording)" if options.source == "table"
@@ -518,7 +545,7 @@ def run_core(rec: Recording, options: BenchOptions, al: Optional[Alignment] = No
     h = rec.timing()["period_s"]
     n = len(rec)
     t0 = float(rec.time[0])
-    gyro, acc, mag = rec.gyro.tolist(), rec.acc.tolist(), rec.mag.tolist()
+    gyro, acc, mag = fed_gyro(rec, options).tolist(), rec.acc.tolist(), rec.mag.tolist()
     out = np.empty((n, 4))
     step = est.step
     for k in range(n):

@@ -352,3 +352,74 @@ def test_gyro_scale_noise_grows_the_attitude_variance_with_the_rate():
         f.propagate((0.0, 0.0, 2.0), 0.01)
         grown[s] = f.P[2, 2]
     assert grown[0.01] - grown[0.0] == pytest.approx((0.01 * 2.0) ** 2 * 0.01, rel=1e-9)
+
+
+# -- the accelerometer low-pass of the specific force (acc_lp_filter) ----------------------------------------
+def test_butterworth_coefficients_match_scipy():
+    """The second-order Butterworth of time constant tau (cut-off sqrt(2) / (2 pi tau) per sample) has
+    scipy.signal.butter's coefficients at that cut-off (bilinear, pre-warped), and unit gain at zero
+    frequency."""
+    from scipy.signal import butter
+
+    from fmus.estimator.mekf import butterworth_coefficients
+
+    tau = 857.0
+    b0, b1, b2, a1, a2 = butterworth_coefficients(tau)
+    b, a = butter(2, 2.0 * math.sqrt(2.0) / (2.0 * math.pi * tau))  # Wn relative to Nyquist (0.5 per sample)
+    np.testing.assert_allclose([b0, b1, b2], b, rtol=1e-9)
+    np.testing.assert_allclose([1.0, a1, a2], a, rtol=1e-9)
+    assert (b0 + b1 + b2) / (1.0 + a1 + a2) == pytest.approx(1.0, abs=1e-9)  # 1 + a1 + a2 ~ 1e-5: rounding
+
+
+def test_strapdown_low_pass_does_not_depend_on_the_estimate():
+    """acc_lp_filter = strapdown: the low-passed direction (the vector residual plus h of the prior) is
+    the same for two filters started 10 deg apart and corrected differently: the low-pass runs in
+    the gyro-only frame, the measurement is a function of the sensor data and the bias estimate alone
+    (frozen here: bias sigmas 1e-12 rad/s and 1e-14 rad/s/sqrt(s); with the gated preset's 1e-5 and
+    1e-8 the two differ by 1e-8 after 300 samples, through the bias each learns)."""
+    rng = np.random.default_rng(3)
+    w = np.array([0.3, -0.2, 0.5])
+    cfg = FilterConfig.from_tuning("MEKF", "gated", S_g=np.eye(3), acc_lp_samples=50.0,
+                                   acc_lp_filter="strapdown", R_sigma=(0.003, 0.003, 0.03),
+                                   P0_sigma=(0, 0, 0, 0, 1e-12, 1e-12, 1e-12), Q_sigma=(0, 0, 0, 1e-14, 1e-14, 1e-14))
+    filters = [MultiplicativeFilter(cfg, euler0=np.radians(e), vectors=VectorModel(DEFAULT_M_REF, "heading"))
+               for e in ((5.0, -3.0, 20.0), (12.0, 4.0, 25.0))]
+    q = euler123_to_quaternion(np.radians([5.0, -3.0, 20.0]))
+    from fmus.attitude import quaternion_transition
+
+    Phi = quaternion_transition(w, 0.01)
+    for k in range(300):
+        C = quaternion_to_dcm(q)
+        f = C @ (np.array([0.0, 0.0, -1.0]) + [0.3 * math.sin(0.05 * k), 0.0, 0.0]) + rng.standard_normal(3) * 5e-3
+        m = C @ np.array(DEFAULT_M_REF, dtype=float)
+        seen = []
+        for flt in filters:
+            h = quaternion_to_dcm(np.array(flt.quaternion())) @ np.array([0.0, 0.0, -1.0])
+            flt.update_vectors_sample(tuple(f), tuple(m))
+            seen.append(np.array(flt.vector_residual[:3]) + h)
+            flt.propagate(tuple(w), 0.01)
+        np.testing.assert_allclose(seen[0], seen[1], atol=1e-12)
+        q = Phi @ q
+    e = [math.degrees(np.linalg.norm(rotation_vector_between(np.array(flt.quaternion()), q))) for flt in filters]
+    assert abs(e[0] - e[1]) > 0.01  # the two estimates are not the same (the test is not vacuous)
+
+
+def test_strapdown_low_pass_of_the_specific_force_averages_a_translation_out():
+    """The specific force low-passed in the gyro-only frame by a second-order Butterworth
+    (acc_lp_filter = strapdown, 200 samples) beside the first-order low-pass of the direction through
+    the prior (the same 200 samples, the same R): through the 0.4 g translation the inclination error
+    stays below 2 deg, 15 % under the direction low-pass's and under half the plain MEKF's. (This
+    translation's velocity does not come back to zero, so its mean acceleration over a window is
+    not zero either: no low-pass removes it all.)"""
+    plain, _ = _disturbed_run({}, translation=True)
+    lp, _ = _disturbed_run({}, translation=True, acc_lp_samples=200.0)
+    sd, _ = _disturbed_run({}, translation=True, acc_lp_samples=200.0, acc_lp_filter="strapdown")
+    print(f"\ntranslation: max inclination error plain {plain.max():.2f}, direction low-pass {lp.max():.2f}, "
+          f"strapdown Butterworth {sd.max():.2f} deg")
+    assert sd.max() < 2.0
+    assert sd.max() < 0.85 * lp.max() and sd.max() < 0.5 * plain.max()
+
+
+def test_bad_acc_lp_filter_is_refused():
+    with pytest.raises(ParameterError, match="acc_lp_filter"):
+        FilterConfig.from_tuning("MEKF", "recorded", acc_lp_filter="median")

@@ -104,7 +104,7 @@ VARIANTS = ("FKEq", "FKEqb", "MEKF")
 BIAS_MODELS = ("walk", "markov")
 Q_NOISE_MODES = ("step", "density")
 #: what the MEKF's accelerometer low-pass filters (``acc_lp_filter``)
-ACC_LP_FILTERS = ("direction", "vector", "butterworth")
+ACC_LP_FILTERS = ("direction", "vector", "butterworth", "strapdown")
 
 #: Calibrated gyro scale-factor and misalignment matrix (4.4), SPEC.md section 5
 DEFAULT_S_G = (
@@ -184,7 +184,10 @@ class FilterConfig:
         MEKF, vectors, ``acc_lp_samples > 1``: what is low-passed and how (:data:`ACC_LP_FILTERS`):
         ``direction`` (the unit direction, first order; default), ``vector`` (the specific
         force itself, first order) or ``butterworth`` (the specific force, second-order
-        Butterworth of time constant ``acc_lp_samples`` samples).
+        Butterworth of time constant ``acc_lp_samples`` samples), each in the reference frame
+        seen through the prior; or ``strapdown`` (the second-order Butterworth of the specific
+        force in the gyro-only strapdown frame, as VQF filters it: a measurement that does not
+        depend on the estimate).
 
     Raises
     ------

@@ -177,7 +177,10 @@ class MultiplicativeFilter(EstimateAccess):
         self._f_lp = None  # low-passed accelerometer direction in the reference frame (acc_lp_samples)
         self._lp_direction = config.acc_lp_filter == "direction"
         self._butter = (butterworth_coefficients(config.acc_lp_samples)
-                        if config.acc_lp_filter == "butterworth" and config.acc_lp_samples > 1.0 else None)
+                        if config.acc_lp_filter in ("butterworth", "strapdown") and config.acc_lp_samples > 1.0 else None)
+        # the gyro-only strapdown attitude (NED -> strapdown frame at the start -> body), acc_lp_filter = strapdown
+        self._strapdown = self._butter is not None and config.acc_lp_filter == "strapdown"
+        self._q_gyro = list(self._q)
         self._scale_var = config.gyro_scale_sigma ** 2
         self._rest_rate = config.rest_rate
         self._rest_alpha = 1.0 / config.rest_samples
@@ -204,12 +207,12 @@ class MultiplicativeFilter(EstimateAccess):
     def state(self) -> FilterState:
         """What the next update and propagation start from (references: nothing is changed in place)."""
         return FilterState(self._q, self._b, self.P, (self.mag_deviation, self._rate_avg, self.rest_updates,
-                                                      self._f_lp))
+                                                      self._f_lp, self._q_gyro))
 
     def restore(self, state: FilterState) -> None:
         """Return to a state of :meth:`state`."""
         self._q, self._b, self.P, extra = state
-        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp = extra
+        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro = extra
 
     euler_and_sigma = staticmethod(mekf_euler_and_sigma)
 
@@ -259,7 +262,10 @@ class MultiplicativeFilter(EstimateAccess):
         if self._rest_rate > 0.0 and self._rest_check(wx, wy, wz):
             wx, wy, wz = self.corrected_rate(gyro)
         self.w_corrected = (wx, wy, wz)
-        self._q = rotate(self._q, *rotation_terms(wx, wy, wz, dt, t)[:4])
+        terms = rotation_terms(wx, wy, wz, dt, t)[:4]
+        self._q = rotate(self._q, *terms)
+        if self._strapdown:
+            self._q_gyro = rotate(self._q_gyro, *terms)
         A, M = _rotation_terms(wx, wy, wz, dt)
         Phi, Qd, beta = self._propagation_buffers(dt)
         Phi[:3, :3] = A
@@ -387,7 +393,9 @@ class MultiplicativeFilter(EstimateAccess):
         psi_res = wrap_angle(self._declination - azimuth)
         ux, uy, uz = fx / nf, fy / nf, fz / nf
         if self._acc_alpha < 1.0:
-            # low-pass in the reference frame (seen through the prior), back to the body
+            # low-pass in the reference frame (seen through the prior) or the strapdown frame, back to the body
+            if self._strapdown:
+                e1, e2, e3, eta = self._q_gyro
             c11, c12, c13 = eta * eta + e1 * e1 - e2 * e2 - e3 * e3, 2.0 * (e1 * e2 + e3 * eta), 2.0 * (e1 * e3 - e2 * eta)
             c21, c22, c23 = 2.0 * (e1 * e2 - e3 * eta), eta * eta - e1 * e1 + e2 * e2 - e3 * e3, 2.0 * (e2 * e3 + e1 * eta)
             c31, c32, c33 = 2.0 * (e1 * e3 + e2 * eta), 2.0 * (e2 * e3 - e1 * eta), eta * eta - e1 * e1 - e2 * e2 + e3 * e3
@@ -411,6 +419,7 @@ class MultiplicativeFilter(EstimateAccess):
             bz = c31 * lp[0] + c32 * lp[1] + c33 * lp[2]
             nb = math.sqrt(bx * bx + by * by + bz * bz)
             ux, uy, uz = bx / nb, by / nb, bz / nb
+            e1, e2, e3, eta = q0
         ya = (ux - ha[0], uy - ha[1], uz - ha[2])
         ym = (mx / nm - hm[0], my / nm - hm[1], mz / nm - hm[2])
         ra, rm = self._R_vector_sigmas2

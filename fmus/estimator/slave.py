@@ -128,8 +128,10 @@ class AttitudeEKF(ComponentSlave):
         self.add_parameter("acc_lp_samples", 1.0, "1", "MEKF, vectors: the accelerometer direction low-passed in the "
                            "reference frame over this many samples before the update (1 = off)")
         self.add_parameter("acc_lp_filter", "direction", None, "MEKF, vectors, acc_lp_samples > 1: direction (the "
-                           "unit direction, first order), vector (the specific force, first order) or butterworth "
-                           "(the specific force, second-order Butterworth, time constant acc_lp_samples samples)",
+                           "unit direction, first order), vector (the specific force, first order), butterworth "
+                           "(the specific force, second-order Butterworth, time constant acc_lp_samples samples), each "
+                           "in the reference frame through the prior, or strapdown (the Butterworth in the gyro-only "
+                           "strapdown frame)",
                            kind="String")
         self.add_parameter("measurement", "euler", None, "euler (meas_* inputs), accmag (angles from acc_* and "
                            "mag_* by TRIAD) or vectors (the two directions as the measurement)", kind="String")

@@ -284,3 +284,44 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert "RMSE over movement samples [deg]: total" in text and "still interval" in text
     assert (tmp_path / "o" / "attitude_error.png").is_file()
     assert main(["bench", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o2")]) == 1
+
+
+# -- which step a gyro sample drives (gyro_timing) -----------------------------------------------------
+def test_gyro_timing_end_is_the_start_convention_one_sample_later():
+    """A recording whose gyro sample stamped t_k is the rate over (t_k-1, t_k] (the synthetic gyro
+    moved one sample later), replayed with gyro_timing = end, gives bit for bit the attitude of the
+    original replayed with the estimator's own zero-order hold (start)."""
+    import dataclasses
+
+    rec = synthesize_recording(duration_s=6.0, still_s=2.0, seed=4)
+    later = dataclasses.replace(rec, gyro=np.vstack((rec.gyro[:1], rec.gyro[:-1])))
+    start = BenchOptions("MEKF", "vectors", "recorded")
+    end = BenchOptions("MEKF", "vectors", "recorded", gyro_timing="end")
+    al, _ = align_recording(rec, start)
+    np.testing.assert_array_equal(run_core(later, end, al), run_core(rec, start, al))
+    assert not np.array_equal(run_core(later, start, al), run_core(rec, start, al))
+
+
+def test_gyro_timing_end_is_causal():
+    """gyro_timing = end: changing every sensor sample from t_j on leaves the attitude before t_j as it
+    was and changes the one at t_j (the gyro sample stamped t_j drives the step that ends there)."""
+    import dataclasses
+
+    rec = synthesize_recording(duration_s=6.0, still_s=2.0, seed=4)
+    j = 1200
+    changed = dataclasses.replace(rec, gyro=rec.gyro.copy(), acc=rec.acc.copy(), mag=rec.mag.copy())
+    changed.gyro[j:] += 0.05
+    changed.acc[j + 1:] *= 1.1
+    changed.mag[j + 1:, 0] += 5000.0
+    options = BenchOptions("MEKF", "vectors", "recorded", gyro_timing="end")
+    al, _ = align_recording(rec, options)
+    a, b = run_core(rec, options, al), run_core(changed, options, al)
+    np.testing.assert_array_equal(a[:j], b[:j])
+    assert not np.array_equal(a[j], b[j])
+
+
+def test_gyro_timing_end_needs_the_signal_table():
+    with pytest.raises(BenchError, match="gyro_timing 'end' .* use source 'table'"):
+        BenchOptions(gyro_timing="end", source="fmu")
+    with pytest.raises(BenchError, match="gyro_timing 'middle': choose one of start, end"):
+        BenchOptions(gyro_timing="middle")

@@ -58,6 +58,7 @@ from fmus.errors import AirbearingError
 
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "GYRO_TIMINGS",
+           "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
            "magnetic_north_check", "BenchError", "plot_bench"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
@@ -267,6 +268,61 @@ def fed_gyro(rec: Recording, options: BenchOptions) -> np.ndarray:
     return rec.gyro
 
 
+#: The magnetometer disagrees with the reference field when its magnitude (median over the recording, or the
+#: still interval's against a field the recording declares) departs by more than this fraction ...
+FIELD_NORM_TOLERANCE = 0.10
+#: ... or, against a declared field, its dip at rest by more than this (deg)
+FIELD_DIP_TOLERANCE_DEG = 5.0
+
+
+def reference_field_report(rec: Recording, al: Alignment) -> tuple[dict, list[str]]:
+    """Where the reference field (declination, dip, norm) comes from, and warnings where the magnetometer disagrees.
+
+    The declination is the recording's (``mag_reference``) if it declares a field, else 0
+    (magnetic north); dip and norm are always those the magnetometer reads during the still
+    interval (:func:`fmus.estimator.alignment.self_align`). Warnings: the median magnitude of
+    the field over the recording departs from the reference's by more than
+    :data:`FIELD_NORM_TOLERANCE`; a declared field's dip or magnitude departs from the still
+    interval's by more than :data:`FIELD_DIP_TOLERANCE_DEG` or :data:`FIELD_NORM_TOLERANCE`.
+
+    Returns
+    -------
+    report : dict
+        ``declination_deg``, ``dip_deg``, ``norm_nT``, ``source`` (per quantity: ``recording``
+        or ``alignment``), ``median_norm_over_recording_nT`` and, for a declared field, its
+        ``declared_dip_deg`` and ``declared_norm_nT``.
+    warnings : list of str
+        One line each, naming the quantity, both values and what to do.
+    """
+    m = np.asarray(al.m_ref, dtype=float)
+    norm = float(np.linalg.norm(m))
+    declared = rec.mag_reference_nT is not None
+    report = {"declination_deg": al.declination * _DEG, "dip_deg": al.dip * _DEG, "norm_nT": norm,
+              "source": {"declination": "recording" if declared else "alignment (magnetic north: 0)",
+                         "dip": "alignment", "norm": "alignment"}}
+    warnings: list[str] = []
+    norms = np.linalg.norm(rec.mag, axis=1)
+    norms = norms[np.isfinite(norms)]
+    median = float(np.median(norms)) if norms.size else math.nan
+    report["median_norm_over_recording_nT"] = median
+    if math.isfinite(median) and abs(median / norm - 1.0) > FIELD_NORM_TOLERANCE:
+        warnings.append(f"magnetometer: the field's magnitude over the recording (median {median:.0f} nT) differs from "
+                        f"the reference's ({norm:.0f} nT, still interval) by {median / norm - 1.0:+.0%}: a magnet or "
+                        "iron near the sensor; keep the field-deviation weighting on (mag_dev_weight) or calibrate "
+                        "the magnetometer")
+    if declared:
+        d = np.asarray(rec.mag_reference_nT, dtype=float)
+        d_norm = float(np.linalg.norm(d))
+        d_dip = math.degrees(math.atan2(d[2], math.hypot(d[0], d[1])))
+        report["declared_dip_deg"], report["declared_norm_nT"] = d_dip, d_norm
+        if abs(d_dip - report["dip_deg"]) > FIELD_DIP_TOLERANCE_DEG or abs(norm / d_norm - 1.0) > FIELD_NORM_TOLERANCE:
+            warnings.append(f"magnetometer: at rest it reads dip {report['dip_deg']:.1f} deg and {norm:.0f} nT where "
+                            f"the recording's mag_reference declares dip {d_dip:.1f} deg and {d_norm:.0f} nT; its "
+                            "declination is used, dip and magnitude are the sensor's: check mag_reference and the "
+                            "magnetometer's calibration")
+    return report, warnings
+
+
 def _initial_quaternion(rec: Recording, al: Optional[Alignment]) -> tuple:
     if al is not None:
         return al.q0
@@ -401,6 +457,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         raise BenchError(f"{rec.source}: the time stamps are not uniform (largest deviation from the median step "
                          f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
     al, align_report = align_recording(rec, options)
+    field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
     params = estimator_parameters(rec, options, al)
     system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]
@@ -428,6 +485,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
                                              "acc_lp_filter")} | {"gyro_timing": options.gyro_timing},
         "alignment": align_report,
+        "reference_field": field_report,
+        "warnings": field_warnings,
         "algorithm": f"gauss-seidel, order {SOURCES[options.source]}, estimator; step = the recording's period",
         "source": ("signal table in the master (component recording)" if options.source == "table"
                    else "RecordingPlayer FMU (component player)"),

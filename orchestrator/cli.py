@@ -535,6 +535,13 @@ def cmd_bench(args) -> int:
         print(f"self-alignment: still interval {al['still_interval_s']:.2f} s, initial angles "
               f"{_fmt(al['initial_euler_deg'], 2)} deg, gyro bias {_fmt(al['gyro_bias_deg_s'], 4)} deg/s, "
               f"field dip {al['field_dip_deg']:.2f} deg")
+    field = s.get("reference_field")
+    if field:
+        src = field["source"]
+        print(f"reference field: declination {field['declination_deg']:.2f} deg ({src['declination']}), dip "
+              f"{field['dip_deg']:.2f} deg ({src['dip']}), {field['norm_nT']:.0f} nT ({src['norm']})")
+    for warning in s.get("warnings", []):
+        print(f"warning: {warning}")
     acc = s.get("accuracy")
     if acc and acc.get("total_rmse_deg") is not None:
         print(f"RMSE over {acc['over']} [deg]: total {acc['total_rmse_deg']:.3f}, heading {acc['heading_rmse_deg']:.3f}, "

@@ -282,6 +282,12 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert "RMSE over movement samples [deg]: total" in text and "still interval" in text
+    assert "reference field: declination 0.00 deg (alignment (magnetic north: 0))" in text
+    assert "warning:" not in text
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["reference_field"]["source"] == {"declination": "alignment (magnetic north: 0)",
+                                                     "dip": "alignment", "norm": "alignment"}
+    assert summary["warnings"] == []
     assert (tmp_path / "o" / "attitude_error.png").is_file()
     assert main(["bench", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o2")]) == 1
 
@@ -325,3 +331,57 @@ def test_gyro_timing_end_needs_the_signal_table():
         BenchOptions(gyro_timing="end", source="fmu")
     with pytest.raises(BenchError, match="gyro_timing 'middle': choose one of start, end"):
         BenchOptions(gyro_timing="middle")
+
+
+# -- the reference field: where it comes from, and a magnetometer that disagrees -------------------------
+def test_reference_field_is_the_alignments_and_a_clean_recording_gives_no_warning():
+    """A clean synthetic recording (field 13 300 / 0 / 39 400 nT NED, dip 71.35 deg): the reference
+    field is estimated during alignment, its dip and norm within 0.5 deg and 1 % of the simulated, no
+    warning."""
+    from orchestrator.bench import reference_field_report
+
+    rec = synthesize_recording(duration_s=8.0, still_s=3.0, seed=2)
+    al, _ = align_recording(rec, BenchOptions())
+    report, warnings = reference_field_report(rec, al)
+    assert report["source"] == {"declination": "alignment (magnetic north: 0)", "dip": "alignment", "norm": "alignment"}
+    assert report["dip_deg"] == pytest.approx(math.degrees(math.atan2(39400.0, 13300.0)), abs=0.5)
+    assert report["norm_nT"] == pytest.approx(math.hypot(13300.0, 39400.0), rel=0.01)
+    assert warnings == []
+
+
+def test_a_field_that_changes_after_the_still_interval_is_warned_about():
+    """The field 30 % stronger after the still interval (a magnet brought near): one warning naming the
+    magnitude over the recording and the reference's."""
+    import dataclasses
+
+    from orchestrator.bench import reference_field_report
+
+    rec = synthesize_recording(duration_s=8.0, still_s=2.0, seed=2)
+    mag = rec.mag.copy()
+    mag[rec.movement] *= 1.3
+    rec = dataclasses.replace(rec, mag=mag)
+    al, _ = align_recording(rec, BenchOptions())
+    _, warnings = reference_field_report(rec, al)
+    assert len(warnings) == 1
+    assert warnings[0].startswith("magnetometer: the field's magnitude over the recording") and "by +30%" in warnings[0]
+
+
+def test_a_declared_field_the_magnetometer_disagrees_with_is_warned_about():
+    """A recording declaring mag_reference (NED) with a dip of 60 deg where the sensor reads 71 deg:
+    the declination is the recording's, dip and norm the alignment's, and one warning names both dips."""
+    import dataclasses
+
+    from orchestrator.bench import reference_field_report
+
+    declared = (20000.0 * math.cos(math.radians(60.0)) * math.cos(0.1),
+                20000.0 * math.cos(math.radians(60.0)) * math.sin(0.1), 20000.0 * math.sin(math.radians(60.0)))
+    rec = dataclasses.replace(synthesize_recording(duration_s=8.0, still_s=3.0, seed=2), mag_reference_nT=declared)
+    al, _ = align_recording(rec, BenchOptions())
+    report, warnings = reference_field_report(rec, al)
+    assert report["source"]["declination"] == "recording" and report["declination_deg"] == pytest.approx(
+        math.degrees(0.1), abs=1e-9)
+    assert report["declared_dip_deg"] == pytest.approx(60.0, abs=1e-9)
+    assert len(warnings) == 1 and "dip 71." in warnings[0] and "declares dip 60.0 deg" in warnings[0]
+    clean = dataclasses.replace(rec, mag_reference_nT=(13300.0 * math.cos(0.1), 13300.0 * math.sin(0.1), 39400.0))
+    al, _ = align_recording(clean, BenchOptions())
+    assert reference_field_report(clean, al)[1] == []

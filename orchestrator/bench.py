@@ -108,7 +108,7 @@ class BenchOptions:
     source : str
         ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
-    acc_lp_samples, acc_lp_filter
+    acc_lp_samples, acc_lp_filter, mag_ref_samples
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise and
         the accelerometer's low-pass (:class:`fmus.estimator.ekf.FilterConfig`).
     gyro_timing : str
@@ -148,6 +148,7 @@ class BenchOptions:
     gyro_scale_sigma: float = 0.0
     acc_lp_samples: float = 1.0
     acc_lp_filter: str = "direction"
+    mag_ref_samples: float = 0.0
     gyro_timing: str = "start"
 
     def __post_init__(self) -> None:
@@ -350,7 +351,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "rest_sigma": float(options.rest_sigma), "rest_acc": float(options.rest_acc),
                "heading_decoupled": int(options.heading_decoupled),
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
-               "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter}
+               "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter,
+               "mag_ref_samples": float(options.mag_ref_samples)}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
         p[name] = float(v)
     for axis, v in zip(_AXES, bias):
@@ -483,7 +485,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "bias_model",
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
-                                             "acc_lp_filter")} | {"gyro_timing": options.gyro_timing},
+                                             "acc_lp_filter", "mag_ref_samples")} | {"gyro_timing": options.gyro_timing},
         "alignment": align_report,
         "reference_field": field_report,
         "warnings": field_warnings,

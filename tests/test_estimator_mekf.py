@@ -423,3 +423,60 @@ def test_strapdown_low_pass_of_the_specific_force_averages_a_translation_out():
 def test_bad_acc_lp_filter_is_refused():
     with pytest.raises(ParameterError, match="acc_lp_filter"):
         FilterConfig.from_tuning("MEKF", "recorded", acc_lp_filter="median")
+
+
+def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0):
+    """Rotation about the vertical at 100 Hz, the gyro's z reading 0.2 deg/s off (the bias frozen at 0: the
+    gated preset's bias sigmas), the field 12 % stronger and 4 deg steeper from 10 s on (another place in
+    the room), field-deviation weighting 5 over 50 samples. Returns the heading error (deg) and the
+    magnitude deviation per sample."""
+    from fmus.attitude import quaternion_transition
+
+    rng = np.random.default_rng(8)
+    dt = 0.01
+    w = np.array([0.0, 0.0, 0.1])
+    q = euler123_to_quaternion(np.radians([2.0, -1.0, 10.0]))
+    cfg = FilterConfig.from_tuning("MEKF", "gated", S_g=np.eye(3), heading_decoupled=True,
+                                   mag_ref_samples=mag_ref_samples)
+    est = AttitudeEstimator(cfg, "vectors", q0=q, vectors=VectorModel(DEFAULT_M_REF, "heading", mag_dev_weight=5.0,
+                                                                      mag_dev_samples=50.0))
+    m0 = np.array(DEFAULT_M_REF, dtype=float)
+    dip0, n0 = math.atan2(m0[2], math.hypot(m0[0], m0[1])), np.linalg.norm(m0)
+    dip1 = dip0 + math.radians(4.0)
+    az = math.atan2(m0[1], m0[0])
+    m1 = 1.12 * n0 * np.array([math.cos(dip1) * math.cos(az), math.cos(dip1) * math.sin(az), math.sin(dip1)])
+    Phi = quaternion_transition(w, dt)
+    head, dev = [], []
+    for k in range(int(seconds / dt)):
+        C = quaternion_to_dcm(q)
+        m = m0 if k * dt < 10.0 else m1
+        out = est.step(Sample(tuple(w + [0.0, 0.0, math.radians(0.2)] + rng.standard_normal(3) * 1.7e-3), None,
+                              tuple(C @ np.array([0.0, 0.0, -1.0]) + rng.standard_normal(3) * 5e-3),
+                              tuple(C @ m + rng.standard_normal(3) * 100.0)), dt)
+        e_ned = C.T @ rotation_vector_between(np.array(out.q), q)
+        head.append(math.degrees(abs(e_ned[2])))
+        dev.append(est.filter.mag_deviation[0])
+        q = Phi @ q
+    return np.array(head), np.array(dev)
+
+
+def test_a_field_changed_for_good_is_believed_again_with_a_following_reference():
+    """mag_ref_samples = 500 (5 s): after the field moves for good, its deviation from the followed
+    reference decays below 0.01 and the magnetometer holds the heading: over the last 20 s the error
+    stays at the lag of the heading correction behind the gyro's 0.2 deg/s offset (about 2 deg: the
+    offset times the correction's time constant of about 10 s), below 2.5 deg and steady within 0.2 deg;
+    with the fixed reference the deviation stays at 0.12, the magnetometer is believed less and the
+    heading drifts further (past 3 deg, still growing)."""
+    fixed_head, fixed_dev = _moved_field_run(0.0)
+    head, dev = _moved_field_run(500.0)
+    print(f"\nmoved field: heading error over the last 20 s fixed {fixed_head[-2000:].max():.2f}, following "
+          f"{head[-2000:].max():.2f} deg; deviation {fixed_dev[-1]:.3f} / {dev[-1]:.3f}")
+    assert abs(fixed_dev[-1] - 0.12) < 0.01 and abs(dev[-1]) < 0.01
+    assert fixed_head[-2000:].max() > 3.0 and fixed_head[-1] > fixed_head[-2000] + 0.5
+    assert head[-2000:].max() < 2.5 and np.ptp(head[-2000:]) < 0.2
+    assert head[:900].max() < 1.0 and fixed_head[:900].max() < 1.0  # the same before the move
+
+
+def test_bad_mag_ref_samples_is_refused():
+    with pytest.raises(ParameterError, match="mag_ref_samples"):
+        FilterConfig.from_tuning("MEKF", "recorded", mag_ref_samples=0.5)

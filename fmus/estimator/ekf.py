@@ -188,6 +188,12 @@ class FilterConfig:
         seen through the prior; or ``strapdown`` (the second-order Butterworth of the specific
         force in the gyro-only strapdown frame, as VQF filters it: a measurement that does not
         depend on the estimate).
+    mag_ref_samples : float
+        MEKF, vectors, field-deviation weighting: the reference magnitude and dip the deviation
+        is measured from follow the measured field (through the prior) over this many samples
+        (exponential, >= 1), so that a field that has changed for good (another place in the
+        room) is believed again once the change is older than that; 0 = the fixed reference
+        (default).
 
     Raises
     ------
@@ -213,6 +219,7 @@ class FilterConfig:
     gyro_scale_sigma: float = 0.0
     acc_lp_samples: float = 1.0
     acc_lp_filter: str = "direction"
+    mag_ref_samples: float = 0.0
 
     def __post_init__(self) -> None:
         require_choice("variant", self.variant, VARIANTS)
@@ -241,6 +248,10 @@ class FilterConfig:
             raise ParameterError("acc_lp_samples", v, ">= 1 (samples; 1 = off)")
         object.__setattr__(self, "acc_lp_samples", float(v))
         require_choice("acc_lp_filter", self.acc_lp_filter, ACC_LP_FILTERS)
+        v = require_finite("mag_ref_samples", self.mag_ref_samples)
+        if not (v == 0.0 or v >= 1.0):
+            raise ParameterError("mag_ref_samples", v, "0 (the fixed reference) or >= 1 (samples)")
+        object.__setattr__(self, "mag_ref_samples", float(v))
         require_choice("q_noise", self.q_noise, Q_NOISE_MODES)
         n, m = _N_STATES[self.variant], _N_NOISES[self.variant]
         p0 = _sigmas("P0_sigma", self.P0_sigma, n)
@@ -291,7 +302,7 @@ class FilterConfig:
             Gyro calibration.
         **mekf
             ``bias_model``, ``bias_tau``, ``rest_rate``, ``rest_samples``, ``rest_sigma``,
-            ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter`` (MEKF; any other
+            ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter``, ``mag_ref_samples`` (MEKF; any other
             name is refused).
 
         Raises

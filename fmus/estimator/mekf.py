@@ -59,6 +59,10 @@ Measurements (analytic Jacobians, tested against finite differences)
   ``mag_dev_weight``, ``mag_dev_samples``: the accelerometer believed less when ``|f|``
   departs from 1 g, the magnetometer when the field's magnitude or dip departs from the
   reference, so the gyro carries the heading through a disturbance).
+- ``mag_ref_samples`` (0 = off): the reference magnitude and dip of that deviation follow the
+  measured field (exponential over ``mag_ref_samples``), so a field that changed for good is
+  believed again after a while (VQF's acceptance of a new field, Laidig and Seel 2023), while
+  a short disturbance still deviates from it.
 - Rest detection (``rest_rate > 0``): when the corrected rate ``|S_g w_g - b|``, averaged
   over ``rest_samples`` samples (exponential), and the sample's own are both below
   ``rest_rate`` (rad/s), and ``|f|`` is within ``rest_acc`` of 1 g, the table is taken to be
@@ -146,6 +150,9 @@ class MultiplicativeFilter(EstimateAccess):
         m = v.m_ref
         self._m_ref_norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         self._dip_ref = math.asin(max(-1.0, min(1.0, self._r2[2])))
+        # the reference of the field deviation: (norm, dip), fixed or following the field (mag_ref_samples)
+        self._mag_ref_alpha = 1.0 / config.mag_ref_samples if config.mag_ref_samples > 0.0 else 0.0
+        self._field_ref = (self._m_ref_norm, self._dip_ref)
         self.mag_deviation = (0.0, 0.0)
         if q0 is None:
             q0 = euler123_to_quaternion(np.zeros(3) if euler0 is None else np.asarray(euler0, dtype=float))
@@ -207,12 +214,12 @@ class MultiplicativeFilter(EstimateAccess):
     def state(self) -> FilterState:
         """What the next update and propagation start from (references: nothing is changed in place)."""
         return FilterState(self._q, self._b, self.P, (self.mag_deviation, self._rate_avg, self.rest_updates,
-                                                      self._f_lp, self._q_gyro))
+                                                      self._f_lp, self._q_gyro, self._field_ref))
 
     def restore(self, state: FilterState) -> None:
         """Return to a state of :meth:`state`."""
         self._q, self._b, self.P, extra = state
-        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro = extra
+        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro, self._field_ref = extra
 
     euler_and_sigma = staticmethod(mekf_euler_and_sigma)
 
@@ -433,9 +440,14 @@ class MultiplicativeFilter(EstimateAccess):
                   + (eta * eta - e1 * e1 - e2 * e2 + e3 * e3) * mz) / nm
             a = self._mag_alpha
             dn0, dd0 = self.mag_deviation
-            dn = dn0 + a * (nm / self._m_ref_norm - 1.0 - dn0)
-            dd = dd0 + a * (math.asin(max(-1.0, min(1.0, md))) - self._dip_ref - dd0)
+            dip = math.asin(max(-1.0, min(1.0, md)))
+            ref_norm, ref_dip = self._field_ref
+            dn = dn0 + a * (nm / ref_norm - 1.0 - dn0)
+            dd = dd0 + a * (dip - ref_dip - dd0)
             self.mag_deviation = (dn, dd)
+            if self._mag_ref_alpha > 0.0:
+                b = self._mag_ref_alpha
+                self._field_ref = (ref_norm + b * (nm - ref_norm), ref_dip + b * (dip - ref_dip))
             rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
         a1, a2, a3 = ha
         if self._heading_only:

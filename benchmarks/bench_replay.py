@@ -40,7 +40,9 @@ def main(argv=None) -> int:
         else:
             path = write_recording_csv(Path(tmp) / "synthetic.csv",
                                        synthesize_recording(duration_s=200.0, still_s=10.0, seed=0))
-        options = BenchOptions()  # the bench command's defaults
+        # the bench command's defaults, but the gyro timing the player FMU can replay (``end``, BROAD's, is
+        # a shift of the gyro column that only the signal table makes): the same arithmetic per sample
+        options = BenchOptions(gyro_timing="start")
         rec = read_recording(path)
         al, _ = align_recording(rec, options)
         core = math.inf

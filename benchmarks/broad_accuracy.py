@@ -58,13 +58,20 @@ MADGWICK_GAIN = 0.041
 #: no field weighting (BenchOptions' default is the ``gated`` preset's weighting)
 UNWEIGHTED = dict(mag_dev_weight=0.0, mag_dev_samples=1.0)
 
+#: the rows kept as they were before issue #19's timing change: the gyro sample stamped t_k drives [t_k, t_k+1)
+START = dict(gyro_timing="start")
+
 #: The base of the MEKF's candidates: the bench default's choices (vectors, heading, gated sigmas, field weighting)
 MEKF_BASE = dict(variant="MEKF", measurement="vectors", mag_mode="heading", tuning="gated",
                  mag_dev_weight=2.0, mag_dev_samples=500.0)
 
+#: The tuned set before the strapdown low-pass and the gyro timing (the estimator's own: START)
+PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, R_sigma=(0.01, 0.01, 0.03),
+                      acc_norm_weight=1.0, gyro_timing="start")
+
 #: The MEKF's one parameter set chosen on all 21 trials by ``--tune`` (the best candidate; docs/bench.md)
-MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, R_sigma=(0.01, 0.01, 0.03),
-                  acc_norm_weight=1.0)
+MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, gyro_timing="end", acc_lp_filter="strapdown",
+                  acc_lp_samples=857.0, R_sigma=(0.003, 0.003, 0.1))
 
 
 def trial_names(data: Path) -> list[str]:
@@ -97,10 +104,11 @@ def ours(options: BenchOptions, **sigmas):
 def rows() -> list[tuple[str, callable]]:
     """The table's filters: (label, trial -> (total, heading, inclination))."""
     return [
-        ("FKEq accmag, document", ours(BenchOptions("FKEq", "accmag", "document", **UNWEIGHTED))),
-        ("FKEqb vectors heading, document", ours(BenchOptions("FKEqb", "vectors", "document", **UNWEIGHTED))),
-        ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)", ours(BenchOptions())),
-        ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED))),
+        ("FKEq accmag, document", ours(BenchOptions("FKEq", "accmag", "document", **UNWEIGHTED, **START))),
+        ("FKEqb vectors heading, document", ours(BenchOptions("FKEqb", "vectors", "document", **UNWEIGHTED, **START))),
+        ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)",
+         ours(BenchOptions("FKEqb", **START))),
+        ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED, **START))),
         ("MEKF, the tuned set (MEKF_TUNED)", _run_candidate(MEKF_TUNED)),
         ("VQF, causal, default parameters", lambda t: score(t, run_vqf(t[1]), ours=False)),
         (f"ahrs Madgwick, gain {MADGWICK_GAIN:g}", lambda t: score(t, run_madgwick(t[1], t[2], MADGWICK_GAIN))),
@@ -145,29 +153,32 @@ def table(trials, cache: Cache, labels=None) -> str:
 
 # -- leave-trials-out tuning ---------------------------------------------------------------------------------
 def candidates() -> dict[str, dict]:
-    """The MEKF parameter sets searched (label -> BenchOptions fields): a small grid around the gated preset.
+    """The MEKF parameter sets searched (label -> BenchOptions fields and sigmas): a small grid.
 
-    Kept small (the machine is shared; each set is 21 replays): the decoupled heading, the
-    adaptive accelerometer weight (per g of ``| |f| - 1 g |``), the accelerometer's low-pass
-    in the reference frame with a smaller accelerometer sigma, and the field-deviation weight.
-    (Probed on trials 01, 08, 18 and 30 and left out: the gyro scale-factor noise, which
-    diverged on the fast trials, and the rest detection with a bias free to learn.)
+    Kept small (the machine is shared; each set is 21 replays). Every set has the decoupled
+    heading and the gyro timing of BROAD (``gyro_timing = end``: the sample stamped ``t_k``
+    drives the step that ends at ``t_k``, as VQF and the ``ahrs`` filters integrate it). The
+    grid: the previous tuned set (the direction low-passed through the prior, the estimator's
+    own gyro timing, for reference); the specific force low-passed in the strapdown frame
+    (``acc_lp_filter = strapdown``, 2 or 3 s) with the accelerometer believed more
+    (``R_acc = 0.003``); the magnetometer's heading sigma 0.03 or 0.1; the field reference
+    followed over 10 s (``mag_ref_samples``) with the field weight 2 or 5; the accelerometer
+    weight. (Probed on trials 01, 07, 15, 18, 28 and 30 and left out: a bias free to learn,
+    with or without the rest detection, worse on the mean of all 21: 2.68 against 2.05 deg.)
     """
-    base = dict(MEKF_BASE)
-    dec = {"heading_decoupled": True}
-    lp = {**dec, "acc_lp_samples": 285.0, "R_sigma": (0.01, 0.01, 0.03)}
+    base = dict(MEKF_BASE, heading_decoupled=True)
+    sd = {"gyro_timing": "end", "acc_lp_filter": "strapdown", "acc_lp_samples": 857.0}
     grid = {
-        "gated": {},
-        "decoupled": dec,
-        "decoupled, acc weight 1": {**dec, "acc_norm_weight": 1.0},
-        "decoupled, acc weight 3": {**dec, "acc_norm_weight": 3.0},
-        "decoupled, acc low-pass 285, R_acc 0.01": lp,
-        "decoupled, acc low-pass 285, R_acc 0.01, acc weight 1": {**lp, "acc_norm_weight": 1.0},
-        "decoupled, acc low-pass 285, R_acc 0.01, acc weight 3": {**lp, "acc_norm_weight": 3.0},
-        "decoupled, acc low-pass 100, R_acc 0.02, acc weight 3": {**dec, "acc_lp_samples": 100.0,
-                                                                  "R_sigma": (0.02, 0.02, 0.03), "acc_norm_weight": 3.0},
-        "decoupled, acc low-pass 285, R_acc 0.01, acc weight 1, field weight 5": {**lp, "acc_norm_weight": 1.0,
-                                                                                  "mag_dev_weight": 5.0},
+        "previous tuned set (direction low-pass 285, R_acc 0.01, acc weight 1)": dict(PREVIOUS_TUNED),
+        "strapdown 3 s, R_acc 0.003, R_mag 0.03": {**sd, "R_sigma": (0.003, 0.003, 0.03)},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1": {**sd, "R_sigma": (0.003, 0.003, 0.1)},
+        "strapdown 2 s, R_acc 0.003, R_mag 0.1": {**sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1)},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1, acc weight 1": {**sd, "R_sigma": (0.003, 0.003, 0.1),
+                                                              "acc_norm_weight": 1.0},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1, field reference 10 s": {**sd, "R_sigma": (0.003, 0.003, 0.1),
+                                                                       "mag_ref_samples": 2857.0},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1, field reference 10 s, field weight 5": {
+            **sd, "R_sigma": (0.003, 0.003, 0.1), "mag_ref_samples": 2857.0, "mag_dev_weight": 5.0},
     }
     return {label: {**base, **extra} for label, extra in grid.items()}
 

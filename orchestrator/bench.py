@@ -57,7 +57,7 @@ from .results import CsvWriter
 from fmus.errors import AirbearingError
 
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
-           "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "GYRO_TIMINGS",
+           "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
            "magnetic_north_check", "BenchError", "plot_bench"]
 
@@ -72,7 +72,7 @@ class BenchError(AirbearingError, ValueError):
 
 
 #: which step a gyro sample drives (:class:`BenchOptions` ``gyro_timing``)
-GYRO_TIMINGS = ("start", "end")
+GYRO_TIMINGS = ("auto", "start", "end")
 
 #: what feeds the estimator -> the component's name
 SOURCES = {"table": "recording", "fmu": "player"}
@@ -112,18 +112,20 @@ class BenchOptions:
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise and
         the accelerometer's low-pass (:class:`fmus.estimator.ekf.FilterConfig`).
     gyro_timing : str
-        :data:`GYRO_TIMINGS`: ``start`` (default: the gyro sample stamped ``t_k`` drives the step
-        ``[t_k, t_k+1)``, the estimator's zero-order hold) or ``end`` (the sample stamped ``t_k``
+        :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
+        ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
         is the rate over ``(t_k-1, t_k]``, as VQF integrates it: it drives the step that ends
-        at ``t_k``, so the source shows it at ``t_k-1``). Either way the attitude at ``t_k``
-        depends on no sample stamped after ``t_k``; with ``end`` the published ``w_hat`` at
-        ``t_k`` is the rate of the sample stamped ``t_k+1``. ``end`` needs ``source = table``.
+        at ``t_k``, so the source shows it at ``t_k-1``) or ``auto`` (default: ``end`` for a
+        BROAD recording, whose authors' filter integrates it so, ``start`` for any other;
+        :func:`gyro_timing`). Either way the attitude at ``t_k`` depends on no sample stamped
+        after ``t_k``; with ``end`` the published ``w_hat`` at ``t_k`` is the rate of the
+        sample stamped ``t_k+1``. ``end`` needs ``source = table``.
     """
 
-    # defaults: the one setting of docs/bench.md's table chosen for all three BROAD trials
-    variant: str = "FKEqb"
+    # defaults: the one MEKF set chosen on all 21 BROAD trials (docs/bench.md; benchmarks/broad_accuracy.py --tune)
+    variant: str = "MEKF"
     measurement: str = "vectors"
-    tuning: str = "gated"
+    tuning: str = "broad"
     q_noise: str = "density"
     mag_mode: str = "heading"
     acc_norm_weight: float = 0.0
@@ -144,12 +146,12 @@ class BenchOptions:
     rest_samples: float = 100.0
     rest_sigma: float = 1e-3
     rest_acc: float = 0.05
-    heading_decoupled: bool = False
+    heading_decoupled: bool = True
     gyro_scale_sigma: float = 0.0
-    acc_lp_samples: float = 1.0
-    acc_lp_filter: str = "direction"
+    acc_lp_samples: float = 857.0  # 3 s at BROAD's 285.7 Hz
+    acc_lp_filter: str = "strapdown"
     mag_ref_samples: float = 0.0
-    gyro_timing: str = "start"
+    gyro_timing: str = "auto"
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -258,13 +260,30 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
     return None, {"still_interval_s": None}
 
 
+def gyro_timing(rec: Recording, options: BenchOptions) -> str:
+    """``start`` or ``end``: the options' ``gyro_timing``, ``auto`` resolved for the recording.
+
+    Raises
+    ------
+    BenchError
+        For ``end`` (given or resolved) with ``source = fmu``.
+    """
+    timing = options.gyro_timing
+    if timing == "auto":
+        timing = "end" if "BROAD" in str(rec.meta.get("format", "")) else "start"
+    if timing == "end" and options.source != "table":
+        raise BenchError(f"{rec.source}: gyro timing 'end' shifts the gyro column by one sample, which the "
+                         "RecordingPlayer FMU does not do: use source 'table' or gyro_timing 'start'")
+    return timing
+
+
 def fed_gyro(rec: Recording, options: BenchOptions) -> np.ndarray:
     """The gyro samples as the estimator sees them, row ``k`` at ``t_k`` (:class:`BenchOptions` ``gyro_timing``).
 
     ``start``: the recording's; ``end``: advanced by one sample (row ``k`` is the sample stamped
     ``t_k+1``, which drives the step ``[t_k, t_k+1)``; the last row repeats the last sample).
     """
-    if options.gyro_timing == "end":
+    if gyro_timing(rec, options) == "end":
         return np.vstack((rec.gyro[1:], rec.gyro[-1:]))
     return rec.gyro
 
@@ -485,7 +504,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "bias_model",
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
-                                             "acc_lp_filter", "mag_ref_samples")} | {"gyro_timing": options.gyro_timing},
+                                             "acc_lp_filter", "mag_ref_samples")} | {"gyro_timing": gyro_timing(rec, options)},
         "alignment": align_report,
         "reference_field": field_report,
         "warnings": field_warnings,

@@ -511,7 +511,7 @@ def cmd_bench(args) -> int:
     options = BenchOptions(variant=args.variant, measurement=args.measurement, tuning=args.tuning,
                            q_noise=args.q_noise, mag_mode=args.mag_mode, mag_dev_weight=args.mag_dev_weight,
                            mag_dev_samples=args.mag_dev_samples, align=not args.no_align,
-                           record_all=args.record_all, source=args.source)
+                           record_all=args.record_all, source=args.source, gyro_timing=args.gyro_timing)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
     bar: list = []  # (update, close), made at the first sample, when the number of samples is known
 
@@ -747,7 +747,7 @@ def _parser() -> argparse.ArgumentParser:
     defaults = _bench_defaults()
     bn.add_argument("--variant", default=defaults.variant, choices=["FKEq", "FKEqb", "MEKF"], help="the filter")
     bn.add_argument("--measurement", default=defaults.measurement, choices=["accmag", "vectors"])
-    bn.add_argument("--tuning", default=defaults.tuning, help="tuning preset (document, bias, recorded, gated)")
+    bn.add_argument("--tuning", default=defaults.tuning, help="tuning preset (document, bias, recorded, gated, broad)")
     bn.add_argument("--q-noise", default=defaults.q_noise, choices=["density", "step"])
     bn.add_argument("--mag-mode", default=defaults.mag_mode, choices=["full", "heading"],
                     help="vectors: magnetometer use")
@@ -761,6 +761,9 @@ def _parser() -> argparse.ArgumentParser:
     bn.add_argument("--source", choices=("table", "fmu"), default=defaults.source,
                     help="what feeds the estimator: a signal table in the master (default, faster) or the "
                          "RecordingPlayer FMU (every component an FMU)")
+    bn.add_argument("--gyro-timing", choices=("auto", "start", "end"), default=defaults.gyro_timing,
+                    help="which step a gyro sample drives: start (the step from its time stamp), end (the step "
+                         "ending at it, BROAD's) or auto (default: end for BROAD, start otherwise)")
     bn.add_argument("--out", type=Path, help="output folder (default out/bench-<recording name>)")
     bn.add_argument("--fmu-dir", type=Path, default=None, help="build folder of the FMUs")
     bn.add_argument("--no-plots", action="store_true")

@@ -329,8 +329,25 @@ def test_gyro_timing_end_is_causal():
 def test_gyro_timing_end_needs_the_signal_table():
     with pytest.raises(BenchError, match="gyro_timing 'end' .* use source 'table'"):
         BenchOptions(gyro_timing="end", source="fmu")
-    with pytest.raises(BenchError, match="gyro_timing 'middle': choose one of start, end"):
+    with pytest.raises(BenchError, match="gyro_timing 'middle': choose one of auto, start, end"):
         BenchOptions(gyro_timing="middle")
+
+
+def test_gyro_timing_auto_is_end_for_broad_and_start_otherwise():
+    """auto: a BROAD recording is replayed with gyro timing end (the RecordingPlayer FMU then refused,
+    naming the fix), any other with start."""
+    from orchestrator.bench import gyro_timing
+
+    import dataclasses
+
+    rec = synthesize_recording(duration_s=2.0, still_s=1.0, seed=4)
+    assert gyro_timing(rec, BenchOptions()) == "start"
+    assert gyro_timing(rec, BenchOptions(source="fmu")) == "start"
+    broad = dataclasses.replace(rec, meta={"format": "BROAD .mat"}, source="trial.mat")
+    assert gyro_timing(broad, BenchOptions()) == "end"
+    assert gyro_timing(broad, BenchOptions(gyro_timing="start", source="fmu")) == "start"
+    with pytest.raises(BenchError, match=r"^trial.mat: gyro timing 'end' .* use source 'table' or gyro_timing 'start'$"):
+        gyro_timing(broad, BenchOptions(source="fmu"))
 
 
 # -- the reference field: where it comes from, and a magnetometer that disagrees -------------------------
@@ -385,3 +402,33 @@ def test_a_declared_field_the_magnetometer_disagrees_with_is_warned_about():
     clean = dataclasses.replace(rec, mag_reference_nT=(13300.0 * math.cos(0.1), 13300.0 * math.sin(0.1), 39400.0))
     al, _ = align_recording(clean, BenchOptions())
     assert reference_field_report(clean, al)[1] == []
+
+
+# -- defaults that do not overfit BROAD -----------------------------------------------------------------
+@pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
+def test_bench_default_stays_within_a_tenth_of_a_degree_of_the_document_filter(case, rate):
+    """Not BROAD: a synthetic recording from our own model (60 s, 10 s still, 285.7 Hz) with the
+    document's sensor noise (gyro mu = 0.322 deg/s, accelerometer 8e-4 g, magnetometer 4 nT; SPEC.md
+    section 3), the site's field declared. The bench default's total RMSE is within 0.1 deg of the
+    document's filter (FKEqb, vectors, heading, the document tuning, no field weighting)."""
+    import dataclasses
+
+    from fmus.estimator.tunings import CHAPTER6_MU
+
+    m_ref = (16880.0, -6820.0, -14220.0)
+    rec = dataclasses.replace(synthesize_recording(duration_s=60.0, still_s=10.0, rate=rate, gyro_sigma=CHAPTER6_MU[0],
+                                                   acc_sigma_g=8e-4, mag_sigma_nT=4.0, m_ref_ned_nT=m_ref, seed=5),
+                              mag_reference_nT=m_ref)
+
+    def total(options):
+        al, _ = align_recording(rec, options)
+        q = run_core(rec, options, al)
+        return error_rmse(ours_to_reference_quaternion(q, "ENU", "body-to-reference"),
+                          ours_to_reference_quaternion(rec.q_ref, "ENU", "body-to-reference"),
+                          rec.movement)["total_rmse_deg"]
+
+    default = total(BenchOptions())
+    document = total(BenchOptions("FKEqb", "vectors", "document", mag_dev_weight=0.0, mag_dev_samples=1.0))
+    print(f"\n{case}: total RMSE bench default {default:.3f} deg, document filter {document:.3f} deg")
+    assert document < 0.1  # the comparison is made where the document's filter works
+    assert abs(default - document) < 0.1

@@ -87,6 +87,16 @@ Presets
       the field's steep dip (about ``tan 71 deg = 3`` times) and the result is sensitive to it.
 
     FKEq: the same, with the quaternion noise ``0.5 * 3e-4`` per component.
+``broad``
+    The ``gated`` preset with the accelerometer believed more and the magnetometer less, for
+    the MEKF with the specific force low-passed in the strapdown frame (``acc_lp_filter =
+    strapdown``, 3 s) and the decoupled heading, the bench default (orchestrator/bench.py):
+    chosen on all 21 BROAD trials by ``benchmarks/broad_accuracy.py --tune`` (docs/bench.md,
+    with the leave-trials-out scores). ``R``: accelerometer ``BROAD_R_ACC = 0.003`` rad (the
+    low-pass, not the sigma, now keeps the motion's specific force out: the filter follows the
+    low-passed direction almost fully, as VQF does), magnetometer heading ``BROAD_R_MAG = 0.1``
+    rad (the indoor field pulls less; the gyro carries the heading between). ``P0``, ``Q`` as
+    ``gated`` (the bias frozen at the still-interval mean: a bias free to learn was worse).
 """
 
 from __future__ import annotations
@@ -98,7 +108,8 @@ from ..errors import ParameterError
 
 __all__ = ["TuningSigmas", "TUNINGS", "tuning_sigmas", "mekf_sigmas", "CHAPTER6_MU", "CHAPTER6_NU", "CHAPTER6_DT",
            "RECORDED_ARW", "RECORDED_BIAS_WALK", "RECORDED_B0", "RECORDED_R_ACC", "RECORDED_R_MAG",
-           "GATED_R_ACC", "GATED_R_MAG", "GATED_B0", "GATED_BIAS_WALK", "GATED_MAG_DEV_WEIGHT", "GATED_MAG_DEV_SAMPLES"]
+           "GATED_R_ACC", "GATED_R_MAG", "GATED_B0", "GATED_BIAS_WALK", "GATED_MAG_DEV_WEIGHT", "GATED_MAG_DEV_SAMPLES",
+           "BROAD_R_ACC", "BROAD_R_MAG"]
 
 _DEG = math.pi / 180.0
 
@@ -144,6 +155,10 @@ GATED_BIAS_WALK = 1e-8
 GATED_MAG_DEV_WEIGHT = 2.0
 GATED_MAG_DEV_SAMPLES = 500.0
 
+#: The ``broad`` preset (see the module docstring)
+BROAD_R_ACC = 0.003
+BROAD_R_MAG = 0.1
+
 #: preset name -> variant -> sigmas
 TUNINGS: dict[str, dict[str, TuningSigmas]] = {
     "document": {
@@ -178,6 +193,14 @@ TUNINGS: dict[str, dict[str, TuningSigmas]] = {
                               Q_sigma=(RECORDED_ARW,) * 3 + (GATED_BIAS_WALK,) * 3,
                               R_sigma=(GATED_R_ACC, GATED_R_ACC, GATED_R_MAG)),
     },
+    "broad": {
+        "FKEq": TuningSigmas(P0_sigma=(0.01, 0.01, 0.01, 0.01),
+                             Q_sigma=(0.5 * RECORDED_ARW,) * 4,
+                             R_sigma=(BROAD_R_ACC, BROAD_R_ACC, BROAD_R_MAG)),
+        "FKEqb": TuningSigmas(P0_sigma=(0.01, 0.01, 0.01, 0.01, GATED_B0, GATED_B0, GATED_B0),
+                              Q_sigma=(RECORDED_ARW,) * 3 + (GATED_BIAS_WALK,) * 3,
+                              R_sigma=(BROAD_R_ACC, BROAD_R_ACC, BROAD_R_MAG)),
+    },
 }
 
 
@@ -187,7 +210,7 @@ def tuning_sigmas(tuning: str, variant: str) -> TuningSigmas:
     Parameters
     ----------
     tuning : str
-        A key of :data:`TUNINGS` (``document``, ``bias``, ``recorded``, ``gated``).
+        A key of :data:`TUNINGS` (``document``, ``bias``, ``recorded``, ``gated``, ``broad``).
     variant : str
         ``FKEq``, ``FKEqb`` or ``MEKF`` (a preset without its own MEKF entry gives
         :func:`mekf_sigmas` of its FKEqb entry).

@@ -115,9 +115,9 @@ class BenchOptions:
         :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
         ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
         is the rate over ``(t_k-1, t_k]``, as VQF integrates it: it drives the step that ends
-        at ``t_k``, so the source shows it at ``t_k-1``) or ``auto`` (default: ``end`` for a
-        BROAD recording, whose authors' filter integrates it so, ``start`` for any other;
-        :func:`gyro_timing`). Either way the attitude at ``t_k`` depends on no sample stamped
+        at ``t_k``, so the source shows it at ``t_k-1``) or ``auto`` (default: the recording's
+        ``gyro_timing`` header key if it has one, else ``end`` for a BROAD ``.mat``, whose
+        authors' filter integrates it so, ``start`` for any other; :func:`gyro_timing`). Either way the attitude at ``t_k`` depends on no sample stamped
         after ``t_k``; with ``end`` the published ``w_hat`` at ``t_k`` is the rate of the
         sample stamped ``t_k+1``. ``end`` needs ``source = table``.
     """
@@ -270,7 +270,11 @@ def gyro_timing(rec: Recording, options: BenchOptions) -> str:
     """
     timing = options.gyro_timing
     if timing == "auto":
-        timing = "end" if "BROAD" in str(rec.meta.get("format", "")) else "start"
+        declared = str(rec.meta.get("gyro_timing", "")).strip()
+        if declared in ("start", "end"):
+            timing = declared
+        else:
+            timing = "end" if "BROAD" in str(rec.meta.get("format", "")) else "start"
     if timing == "end" and options.source != "table":
         raise BenchError(f"{rec.source}: gyro timing 'end' shifts the gyro column by one sample, which the "
                          "RecordingPlayer FMU does not do: use source 'table' or gyro_timing 'start'")

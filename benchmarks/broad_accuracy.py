@@ -10,8 +10,9 @@ its own initialisation. Rows:
 
 - FKEq (``accmag``, document tuning); FKEqb (``vectors`` heading, document tuning) and the
   bench default before issue #19 (FKEqb ``vectors`` heading, ``gated``, field weighting 2/500);
-- MEKF (``vectors`` heading) with the document tuning, and with the one tuned set
-  :data:`MEKF_TUNED` chosen on all 21 trials (``--tune``);
+- MEKF (``vectors`` heading) with the document tuning, the previous tuned set
+  :data:`PREVIOUS_TUNED`, and the one tuned set :data:`MEKF_TUNED` chosen on all 21 trials
+  (``--tune``), which is the bench default (:class:`orchestrator.bench.BenchOptions`);
 - causal VQF (``VQF(Ts).updateBatch``, default parameters; Laidig and Seel 2023);
 - ahrs Madgwick, gain 0.041 (its MARG default); ahrs EKF with its default noises.
 
@@ -109,7 +110,8 @@ def rows() -> list[tuple[str, callable]]:
         ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)",
          ours(BenchOptions("FKEqb", **START))),
         ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED, **START))),
-        ("MEKF, the tuned set (MEKF_TUNED)", _run_candidate(MEKF_TUNED)),
+        ("MEKF, previous tuned set (PREVIOUS_TUNED)", _run_candidate(PREVIOUS_TUNED)),
+        ("MEKF, the tuned set (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),
         ("VQF, causal, default parameters", lambda t: score(t, run_vqf(t[1]), ours=False)),
         (f"ahrs Madgwick, gain {MADGWICK_GAIN:g}", lambda t: score(t, run_madgwick(t[1], t[2], MADGWICK_GAIN))),
         ("ahrs EKF, default noises", lambda t: score(t, run_ahrs_ekf(t[1], t[2]))),
@@ -148,6 +150,11 @@ def table(trials, cache: Cache, labels=None) -> str:
         lines.append(f"| {trial[0]} | " + " | ".join(cells) + " |")
         print(lines[-1], file=sys.stderr, flush=True)
     lines.append("| **mean total** | " + " | ".join(f"**{np.mean(totals[label]):.2f}**" for label, _ in filters) + " |")
+    vqf = totals.get("VQF, causal, default parameters")
+    if vqf is not None:
+        lines.append(f"| trials below VQF's total (of {len(vqf)}) | " + " | ".join(
+            "-" if label.startswith("VQF") else str(sum(a < b for a, b in zip(totals[label], vqf)))
+            for label, _ in filters) + " |")
     return "\n".join(lines)
 
 
@@ -248,7 +255,10 @@ def plot(trials, cache: Cache, path: Path, labels) -> None:
     ax.set_yscale("log")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=7)
-    ax.set_title("Total attitude RMSE per BROAD trial (BROAD's measure, no heading offset removed)")
+    means = ", ".join(f"{label.split(' (')[0]} {np.mean([cache.get(label, t, runs[label])[0] for t in trials]):.2f}"
+                      for label in labels)
+    ax.set_title(f"Total attitude RMSE per BROAD trial, {len(trials)} trials (BROAD's measure, no heading offset "
+                 f"removed; benchmarks/broad_accuracy.py)\nmean total: {means} deg", fontsize=9)
     save_figure(fig, path)
 
 
@@ -269,9 +279,10 @@ def main(argv=None) -> int:
         print(f"\nRMSE in deg (total / heading / inclination) over the movement samples, BROAD's measures, no "
               f"heading offset removed. Data: {BROAD_CITATION}.")
         if args.plot:
-            plot(trials, cache, args.plot, ["MEKF, the tuned set (MEKF_TUNED)", "VQF, causal, default parameters",
+            plot(trials, cache, args.plot, ["MEKF, the tuned set (MEKF_TUNED, the bench default)",
+                                             "VQF, causal, default parameters", "MEKF, previous tuned set (PREVIOUS_TUNED)",
                                              "FKEqb vectors heading, gated, field weighting 2/500 (bench default "
-                                             "before #19)", f"ahrs Madgwick, gain {MADGWICK_GAIN:g}"])
+                                             "before #19)"])
     print(f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
     return 0
 

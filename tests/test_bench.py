@@ -432,3 +432,20 @@ def test_bench_default_stays_within_a_tenth_of_a_degree_of_the_document_filter(c
     print(f"\n{case}: total RMSE bench default {default:.3f} deg, document filter {document:.3f} deg")
     assert document < 0.1  # the comparison is made where the document's filter works
     assert abs(default - document) < 0.1
+
+
+def test_bench_default_is_the_tuned_set_of_the_accuracy_benchmark():
+    """BenchOptions() is benchmarks/broad_accuracy.py's MEKF_TUNED (the set chosen on all 21 BROAD trials)
+    bit for bit, on a recording replayed with BROAD's gyro timing."""
+    import dataclasses
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from broad_accuracy import MEKF_TUNED
+
+    rec = dataclasses.replace(synthesize_recording(duration_s=6.0, still_s=2.0, seed=4), meta={"format": "BROAD .mat"})
+    fields = dict(MEKF_TUNED)
+    sigmas = {name: tuple(fields.pop(name)) for name in ("R_sigma", "Q_sigma", "P0_sigma") if name in fields}
+    tuned = BenchOptions(**fields)
+    al, _ = align_recording(rec, tuned)
+    np.testing.assert_array_equal(run_core(rec, BenchOptions(), al), run_core(rec, tuned, al, **sigmas))

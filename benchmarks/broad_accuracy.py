@@ -59,20 +59,21 @@ MADGWICK_GAIN = 0.041
 #: no field weighting (BenchOptions' default is the ``gated`` preset's weighting)
 UNWEIGHTED = dict(mag_dev_weight=0.0, mag_dev_samples=1.0)
 
-#: the rows kept as they were before issue #19's timing change: the gyro sample stamped t_k drives [t_k, t_k+1)
-START = dict(gyro_timing="start")
+#: the rows kept as they were before this round of issue #19 (BenchOptions' defaults changed since): the gyro
+#: sample stamped t_k drives [t_k, t_k+1), no low-pass of the accelerometer, the heading's Kalman gain
+START = dict(gyro_timing="start", heading_decoupled=False, acc_lp_samples=1.0, acc_lp_filter="direction")
 
 #: The base of the MEKF's candidates: the bench default's choices (vectors, heading, gated sigmas, field weighting)
 MEKF_BASE = dict(variant="MEKF", measurement="vectors", mag_mode="heading", tuning="gated",
                  mag_dev_weight=2.0, mag_dev_samples=500.0)
 
 #: The tuned set before the strapdown low-pass and the gyro timing (the estimator's own: START)
-PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, R_sigma=(0.01, 0.01, 0.03),
-                      acc_norm_weight=1.0, gyro_timing="start")
+PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, acc_lp_filter="direction",
+                      R_sigma=(0.01, 0.01, 0.03), acc_norm_weight=1.0, gyro_timing="start")
 
 #: The MEKF's one parameter set chosen on all 21 trials by ``--tune`` (the best candidate; docs/bench.md)
 MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, gyro_timing="end", acc_lp_filter="strapdown",
-                  acc_lp_samples=857.0, R_sigma=(0.003, 0.003, 0.1))
+                  acc_lp_samples=571.0, R_sigma=(0.003, 0.003, 0.1))
 
 
 def trial_names(data: Path) -> list[str]:
@@ -108,7 +109,7 @@ def rows() -> list[tuple[str, callable]]:
         ("FKEq accmag, document", ours(BenchOptions("FKEq", "accmag", "document", **UNWEIGHTED, **START))),
         ("FKEqb vectors heading, document", ours(BenchOptions("FKEqb", "vectors", "document", **UNWEIGHTED, **START))),
         ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)",
-         ours(BenchOptions("FKEqb", **START))),
+         ours(BenchOptions("FKEqb", "vectors", "gated", **START))),
         ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED, **START))),
         ("MEKF, previous tuned set (PREVIOUS_TUNED)", _run_candidate(PREVIOUS_TUNED)),
         ("MEKF, the tuned set (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),

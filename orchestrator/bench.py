@@ -148,7 +148,7 @@ class BenchOptions:
     rest_acc: float = 0.05
     heading_decoupled: bool = True
     gyro_scale_sigma: float = 0.0
-    acc_lp_samples: float = 857.0  # 3 s at BROAD's 285.7 Hz
+    acc_lp_samples: float = 571.0  # 2 s at BROAD's 285.7 Hz
     acc_lp_filter: str = "strapdown"
     mag_ref_samples: float = 0.0
     gyro_timing: str = "auto"

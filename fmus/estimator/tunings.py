@@ -90,7 +90,7 @@ Presets
 ``broad``
     The ``gated`` preset with the accelerometer believed more and the magnetometer less, for
     the MEKF with the specific force low-passed in the strapdown frame (``acc_lp_filter =
-    strapdown``, 3 s) and the decoupled heading, the bench default (orchestrator/bench.py):
+    strapdown``, 2 s) and the decoupled heading, the bench default (orchestrator/bench.py):
     chosen on all 21 BROAD trials by ``benchmarks/broad_accuracy.py --tune`` (docs/bench.md,
     with the leave-trials-out scores). ``R``: accelerometer ``BROAD_R_ACC = 0.003`` rad (the
     low-pass, not the sigma, now keeps the motion's specific force out: the filter follows the

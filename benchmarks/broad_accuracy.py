@@ -1,6 +1,7 @@
 """Accuracy on the BROAD trials: our filters beside causal VQF, the ``ahrs`` Madgwick and EKF (issue #19).
 
-Run: ``.venv/bin/python benchmarks/broad_accuracy.py [--data DIR] [--cache FILE] [--tune] [--plot PNG]``.
+Run: ``.venv/bin/python benchmarks/broad_accuracy.py [--data DIR] [--cache FILE] [--tune] [--plot PNG]
+[--without-ahrs]``.
 
 Prints a Markdown table of total / heading / inclination RMSE (deg) per trial and filter over
 every ``*.mat`` trial of ``--data`` (21 at hand), with BROAD's measures over the movement
@@ -269,6 +270,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=None, help="JSON file keeping the per-trial scores")
     ap.add_argument("--tune", action="store_true", help="run the leave-trials-out selection instead of the table")
     ap.add_argument("--plot", type=Path, default=None, help="also write the bar chart of total RMSE")
+    ap.add_argument("--without-ahrs", action="store_true",
+                    help="leave the ahrs filters out of the table (pure Python: minutes per trial)")
     args = ap.parse_args(argv)
     start = time.perf_counter()
     trials = load(args.data)
@@ -276,7 +279,8 @@ def main(argv=None) -> int:
     if args.tune:
         tune(trials, cache)
     else:
-        print(table(trials, cache))
+        labels = [label for label, _ in rows() if not (args.without_ahrs and label.startswith("ahrs"))]
+        print(table(trials, cache, labels))
         print(f"\nRMSE in deg (total / heading / inclination) over the movement samples, BROAD's measures, no "
               f"heading offset removed. Data: {BROAD_CITATION}.")
         if args.plot:

@@ -582,15 +582,14 @@ def _butterworth_step(coeffs, state, x, y, z) -> tuple:
     b0, b1, b2, a1, a2 = coeffs
     if state is None:
         # steady state at the input: y = x, s0 = (1 - b0) x, s1 = (b2 - a2) x
-        return (x, y, z, (1.0 - b0) * x, (1.0 - b0) * y, (1.0 - b0) * z, (b2 - a2) * x, (b2 - a2) * y, (b2 - a2) * z)
-    out = []
-    s0, s1 = state[3:6], state[6:9]
-    ys = []
-    for v, p0, p1 in ((x, s0[0], s1[0]), (y, s0[1], s1[1]), (z, s0[2], s1[2])):
-        o = b0 * v + p0
-        ys.append(o)
-        out.append((b1 * v - a1 * o + p1, b2 * v - a2 * o))
-    return (ys[0], ys[1], ys[2], out[0][0], out[1][0], out[2][0], out[0][1], out[1][1], out[2][1])
+        c0, c1 = 1.0 - b0, b2 - a2
+        return (x, y, z, c0 * x, c0 * y, c0 * z, c1 * x, c1 * y, c1 * z)
+    _, _, _, p0x, p0y, p0z, p1x, p1y, p1z = state
+    ox = b0 * x + p0x
+    oy = b0 * y + p0y
+    oz = b0 * z + p0z
+    return (ox, oy, oz, b1 * x - a1 * ox + p1x, b1 * y - a1 * oy + p1y, b1 * z - a1 * oz + p1z,
+            b2 * x - a2 * ox, b2 * y - a2 * oy, b2 * z - a2 * oz)
 
 
 def _reset_jacobian(dx) -> np.ndarray:

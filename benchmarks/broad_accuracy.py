@@ -62,7 +62,8 @@ UNWEIGHTED = dict(mag_dev_weight=0.0, mag_dev_samples=1.0)
 
 #: the rows kept as they were before this round of issue #19 (BenchOptions' defaults changed since): the gyro
 #: sample stamped t_k drives [t_k, t_k+1), no low-pass of the accelerometer, the heading's Kalman gain
-START = dict(gyro_timing="start", heading_decoupled=False, acc_lp_samples=1.0, acc_lp_filter="direction")
+START = dict(gyro_timing="start", heading_decoupled=False, acc_lp_samples=1.0, acc_lp_filter="direction",
+             rest_rate=0.0)
 
 #: The base of the MEKF's candidates: the bench default's choices (vectors, heading, gated sigmas, field weighting)
 MEKF_BASE = dict(variant="MEKF", measurement="vectors", mag_mode="heading", tuning="gated",
@@ -70,11 +71,12 @@ MEKF_BASE = dict(variant="MEKF", measurement="vectors", mag_mode="heading", tuni
 
 #: The tuned set before the strapdown low-pass and the gyro timing (the estimator's own: START)
 PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, acc_lp_filter="direction",
-                      R_sigma=(0.01, 0.01, 0.03), acc_norm_weight=1.0, gyro_timing="start")
+                      R_sigma=(0.01, 0.01, 0.03), acc_norm_weight=1.0, gyro_timing="start", rest_rate=0.0)
 
 #: The MEKF's one parameter set chosen on all 21 trials by ``--tune`` (the best candidate; docs/bench.md)
 MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, gyro_timing="end", acc_lp_filter="strapdown",
-                  acc_lp_samples=571.0, R_sigma=(0.003, 0.003, 0.1))
+                  acc_lp_samples=571.0, R_sigma=(0.003, 0.003, 0.1), rest_rate=0.02,
+                  P0_sigma=(0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), Q_sigma=(0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7))
 
 
 def trial_names(data: Path) -> list[str]:
@@ -173,9 +175,10 @@ def candidates() -> dict[str, dict]:
     (``R_acc = 0.003``); the magnetometer's heading sigma 0.03 or 0.1; the field reference
     followed over 10 s (``mag_ref_samples``) with the field weight 2 or 5; the accelerometer
     weight. (Probed on trials 01, 07, 15, 18, 28 and 30 and left out: a bias free to learn,
-    with or without the rest detection, worse on the mean of all 21: 2.68 against 2.05 deg.)
+    without the rest detection, worse on the mean of all 21: 2.68 against 2.05 deg; with it and a
+    smaller walk, the last two sets.)
     """
-    base = dict(MEKF_BASE, heading_decoupled=True)
+    base = dict(MEKF_BASE, heading_decoupled=True, rest_rate=0.0)  # explicit: BenchOptions' defaults are the chosen set
     sd = {"gyro_timing": "end", "acc_lp_filter": "strapdown", "acc_lp_samples": 857.0}
     grid = {
         "previous tuned set (direction low-pass 285, R_acc 0.01, acc weight 1)": dict(PREVIOUS_TUNED),

@@ -142,7 +142,7 @@ class BenchOptions:
     source: str = "table"
     bias_model: str = "walk"
     bias_tau: float = 1000.0
-    rest_rate: float = 0.0
+    rest_rate: float = 0.02
     rest_samples: float = 100.0
     rest_sigma: float = 1e-3
     rest_acc: float = 0.05

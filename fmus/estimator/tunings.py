@@ -95,8 +95,11 @@ Presets
     with the leave-trials-out scores). ``R``: accelerometer ``BROAD_R_ACC = 0.003`` rad (the
     low-pass, not the sigma, now keeps the motion's specific force out: the filter follows the
     low-passed direction almost fully, as VQF does), magnetometer heading ``BROAD_R_MAG = 0.1``
-    rad (the indoor field pulls less; the gyro carries the heading between). ``P0``, ``Q`` as
-    ``gated`` (the bias frozen at the still-interval mean: a bias free to learn was worse).
+    rad (the indoor field pulls less; the gyro carries the heading between). ``P0``, ``Q``: as
+    ``gated`` but the bias, initial sigma ``BROAD_B0 = 5e-4`` rad/s and walk ``BROAD_BIAS_WALK =
+    1e-7`` rad/s/sqrt(s), so that the rest detection the bench default has on (``rest_rate =
+    0.02`` rad/s) can refine it (with the bias frozen the mean of the 21 trials is 0.0006 deg
+    higher: a tie; the selection took this one).
 """
 
 from __future__ import annotations
@@ -109,7 +112,7 @@ from ..errors import ParameterError
 __all__ = ["TuningSigmas", "TUNINGS", "tuning_sigmas", "mekf_sigmas", "CHAPTER6_MU", "CHAPTER6_NU", "CHAPTER6_DT",
            "RECORDED_ARW", "RECORDED_BIAS_WALK", "RECORDED_B0", "RECORDED_R_ACC", "RECORDED_R_MAG",
            "GATED_R_ACC", "GATED_R_MAG", "GATED_B0", "GATED_BIAS_WALK", "GATED_MAG_DEV_WEIGHT", "GATED_MAG_DEV_SAMPLES",
-           "BROAD_R_ACC", "BROAD_R_MAG"]
+           "BROAD_R_ACC", "BROAD_R_MAG", "BROAD_B0", "BROAD_BIAS_WALK"]
 
 _DEG = math.pi / 180.0
 
@@ -158,6 +161,8 @@ GATED_MAG_DEV_SAMPLES = 500.0
 #: The ``broad`` preset (see the module docstring)
 BROAD_R_ACC = 0.003
 BROAD_R_MAG = 0.1
+BROAD_B0 = 5e-4
+BROAD_BIAS_WALK = 1e-7
 
 #: preset name -> variant -> sigmas
 TUNINGS: dict[str, dict[str, TuningSigmas]] = {
@@ -197,8 +202,8 @@ TUNINGS: dict[str, dict[str, TuningSigmas]] = {
         "FKEq": TuningSigmas(P0_sigma=(0.01, 0.01, 0.01, 0.01),
                              Q_sigma=(0.5 * RECORDED_ARW,) * 4,
                              R_sigma=(BROAD_R_ACC, BROAD_R_ACC, BROAD_R_MAG)),
-        "FKEqb": TuningSigmas(P0_sigma=(0.01, 0.01, 0.01, 0.01, GATED_B0, GATED_B0, GATED_B0),
-                              Q_sigma=(RECORDED_ARW,) * 3 + (GATED_BIAS_WALK,) * 3,
+        "FKEqb": TuningSigmas(P0_sigma=(0.01, 0.01, 0.01, 0.01, BROAD_B0, BROAD_B0, BROAD_B0),
+                              Q_sigma=(RECORDED_ARW,) * 3 + (BROAD_BIAS_WALK,) * 3,
                               R_sigma=(BROAD_R_ACC, BROAD_R_ACC, BROAD_R_MAG)),
     },
 }

@@ -50,7 +50,15 @@ Measurements (analytic Jacobians, tested against finite differences)
   ``1 / acc_lp_samples``), and the low-passed direction, rotated back to the body, is the
   measurement: an acceleration that comes and goes (a translation back and forth, a
   vibration, the centripetal term of a rotation) averages out, gravity stays (the idea of
-  VQF's inclination correction, Laidig and Seel 2023).
+  VQF's inclination correction, Laidig and Seel 2023). ``acc_lp_filter`` says what is
+  low-passed: ``direction`` (the above), ``vector`` (the specific force itself, first order),
+  ``butterworth`` (the specific force, second-order Butterworth of time constant
+  ``acc_lp_samples``, :func:`butterworth_coefficients`), each seen through the prior, or
+  ``strapdown``: that Butterworth in the gyro-only strapdown frame (a quaternion propagated
+  with the corrected rate only, never updated), ``C(q_g) lp(C(q_g)^T f)``: as VQF filters it,
+  a measurement that depends on the data and the bias but not on the estimate, so that the
+  filter can believe it almost fully without a loop through its own corrections (through the
+  prior, ``R_acc = 0.003`` diverged on BROAD).
 - ``gyro_scale_sigma`` (relative, 0 = off): a gyro scale-factor error ``s`` acts as an angle
   noise proportional to the rate; ``(s |w|)^2 dt`` (density; ``(s |w| dt)^2`` per step) is
   added to each attitude variance, so the filter trusts the vector measurements more while

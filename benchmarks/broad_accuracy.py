@@ -197,6 +197,10 @@ def candidates() -> dict[str, dict]:
         "strapdown 2 s, R_acc 0.003, R_mag 0.1, rest detection 0.01 rad/s, bias 2e-4": {
             **sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1), "rest_rate": 0.01,
             "P0_sigma": (0.0, 0.0, 0.0, 0.0, 2e-4, 2e-4, 2e-4), "Q_sigma": (0.0, 0.0, 0.0, 1e-8, 1e-8, 1e-8)},
+        "strapdown 2 s, R_acc 0.003, R_mag 0.1, rest detection 0.02 rad/s, bias 5e-4, no field weighting": {
+            **sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1), "rest_rate": 0.02,
+            "P0_sigma": (0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), "Q_sigma": (0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7),
+            "mag_dev_weight": 0.0, "mag_dev_samples": 1.0},
     }
     return {label: {**base, **extra} for label, extra in grid.items()}
 

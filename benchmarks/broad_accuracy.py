@@ -1,6 +1,7 @@
 """Accuracy on the BROAD trials: our filters beside causal VQF, the ``ahrs`` Madgwick and EKF (issue #19).
 
-Run: ``.venv/bin/python benchmarks/broad_accuracy.py [--data DIR] [--cache FILE] [--tune] [--plot PNG]``.
+Run: ``.venv/bin/python benchmarks/broad_accuracy.py [--data DIR] [--cache FILE] [--tune] [--plot PNG]
+[--without-ahrs]``.
 
 Prints a Markdown table of total / heading / inclination RMSE (deg) per trial and filter over
 every ``*.mat`` trial of ``--data`` (21 at hand), with BROAD's measures over the movement
@@ -10,8 +11,9 @@ its own initialisation. Rows:
 
 - FKEq (``accmag``, document tuning); FKEqb (``vectors`` heading, document tuning) and the
   bench default before issue #19 (FKEqb ``vectors`` heading, ``gated``, field weighting 2/500);
-- MEKF (``vectors`` heading) with the document tuning, and with the one tuned set
-  :data:`MEKF_TUNED` chosen on all 21 trials (``--tune``);
+- MEKF (``vectors`` heading) with the document tuning, the previous tuned set
+  :data:`PREVIOUS_TUNED`, and the one tuned set :data:`MEKF_TUNED` chosen on all 21 trials
+  (``--tune``), which is the bench default (:class:`orchestrator.bench.BenchOptions`);
 - causal VQF (``VQF(Ts).updateBatch``, default parameters; Laidig and Seel 2023);
 - ahrs Madgwick, gain 0.041 (its MARG default); ahrs EKF with its default noises.
 
@@ -58,13 +60,23 @@ MADGWICK_GAIN = 0.041
 #: no field weighting (BenchOptions' default is the ``gated`` preset's weighting)
 UNWEIGHTED = dict(mag_dev_weight=0.0, mag_dev_samples=1.0)
 
+#: the rows kept as they were before this round of issue #19 (BenchOptions' defaults changed since): the gyro
+#: sample stamped t_k drives [t_k, t_k+1), no low-pass of the accelerometer, the heading's Kalman gain
+START = dict(gyro_timing="start", heading_decoupled=False, acc_lp_samples=1.0, acc_lp_filter="direction",
+             rest_rate=0.0)
+
 #: The base of the MEKF's candidates: the bench default's choices (vectors, heading, gated sigmas, field weighting)
 MEKF_BASE = dict(variant="MEKF", measurement="vectors", mag_mode="heading", tuning="gated",
                  mag_dev_weight=2.0, mag_dev_samples=500.0)
 
+#: The tuned set before the strapdown low-pass and the gyro timing (the estimator's own: START)
+PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, acc_lp_filter="direction",
+                      R_sigma=(0.01, 0.01, 0.03), acc_norm_weight=1.0, gyro_timing="start", rest_rate=0.0)
+
 #: The MEKF's one parameter set chosen on all 21 trials by ``--tune`` (the best candidate; docs/bench.md)
-MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, R_sigma=(0.01, 0.01, 0.03),
-                  acc_norm_weight=1.0)
+MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, gyro_timing="end", acc_lp_filter="strapdown",
+                  acc_lp_samples=571.0, R_sigma=(0.003, 0.003, 0.1), rest_rate=0.02,
+                  P0_sigma=(0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), Q_sigma=(0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7))
 
 
 def trial_names(data: Path) -> list[str]:
@@ -97,11 +109,13 @@ def ours(options: BenchOptions, **sigmas):
 def rows() -> list[tuple[str, callable]]:
     """The table's filters: (label, trial -> (total, heading, inclination))."""
     return [
-        ("FKEq accmag, document", ours(BenchOptions("FKEq", "accmag", "document", **UNWEIGHTED))),
-        ("FKEqb vectors heading, document", ours(BenchOptions("FKEqb", "vectors", "document", **UNWEIGHTED))),
-        ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)", ours(BenchOptions())),
-        ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED))),
-        ("MEKF, the tuned set (MEKF_TUNED)", _run_candidate(MEKF_TUNED)),
+        ("FKEq accmag, document", ours(BenchOptions("FKEq", "accmag", "document", **UNWEIGHTED, **START))),
+        ("FKEqb vectors heading, document", ours(BenchOptions("FKEqb", "vectors", "document", **UNWEIGHTED, **START))),
+        ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)",
+         ours(BenchOptions("FKEqb", "vectors", "gated", **START))),
+        ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED, **START))),
+        ("MEKF, previous tuned set (PREVIOUS_TUNED)", _run_candidate(PREVIOUS_TUNED)),
+        ("MEKF, the tuned set (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),
         ("VQF, causal, default parameters", lambda t: score(t, run_vqf(t[1]), ours=False)),
         (f"ahrs Madgwick, gain {MADGWICK_GAIN:g}", lambda t: score(t, run_madgwick(t[1], t[2], MADGWICK_GAIN))),
         ("ahrs EKF, default noises", lambda t: score(t, run_ahrs_ekf(t[1], t[2]))),
@@ -140,42 +154,61 @@ def table(trials, cache: Cache, labels=None) -> str:
         lines.append(f"| {trial[0]} | " + " | ".join(cells) + " |")
         print(lines[-1], file=sys.stderr, flush=True)
     lines.append("| **mean total** | " + " | ".join(f"**{np.mean(totals[label]):.2f}**" for label, _ in filters) + " |")
+    vqf = totals.get("VQF, causal, default parameters")
+    if vqf is not None:
+        lines.append(f"| trials below VQF's total (of {len(vqf)}) | " + " | ".join(
+            "-" if label.startswith("VQF") else str(sum(a < b for a, b in zip(totals[label], vqf)))
+            for label, _ in filters) + " |")
     return "\n".join(lines)
 
 
 # -- leave-trials-out tuning ---------------------------------------------------------------------------------
 def candidates() -> dict[str, dict]:
-    """The MEKF parameter sets searched (label -> BenchOptions fields): a small grid around the gated preset.
+    """The MEKF parameter sets searched (label -> BenchOptions fields and sigmas): a small grid.
 
-    Kept small (the machine is shared; each set is 21 replays): the decoupled heading, the
-    adaptive accelerometer weight (per g of ``| |f| - 1 g |``), the accelerometer's low-pass
-    in the reference frame with a smaller accelerometer sigma, and the field-deviation weight.
-    (Probed on trials 01, 08, 18 and 30 and left out: the gyro scale-factor noise, which
-    diverged on the fast trials, and the rest detection with a bias free to learn.)
+    Kept small (the machine is shared; each set is 21 replays). Every set has the decoupled
+    heading and the gyro timing of BROAD (``gyro_timing = end``: the sample stamped ``t_k``
+    drives the step that ends at ``t_k``, as VQF and the ``ahrs`` filters integrate it). The
+    grid: the previous tuned set (the direction low-passed through the prior, the estimator's
+    own gyro timing, for reference); the specific force low-passed in the strapdown frame
+    (``acc_lp_filter = strapdown``, 2 or 3 s) with the accelerometer believed more
+    (``R_acc = 0.003``); the magnetometer's heading sigma 0.03 or 0.1; the field reference
+    followed over 10 s (``mag_ref_samples``) with the field weight 2 or 5; the accelerometer
+    weight. (Probed on trials 01, 07, 15, 18, 28 and 30 and left out: a bias free to learn,
+    without the rest detection, worse on the mean of all 21: 2.68 against 2.05 deg; with it and a
+    smaller walk, the last two sets.)
     """
-    base = dict(MEKF_BASE)
-    dec = {"heading_decoupled": True}
-    lp = {**dec, "acc_lp_samples": 285.0, "R_sigma": (0.01, 0.01, 0.03)}
+    base = dict(MEKF_BASE, heading_decoupled=True, rest_rate=0.0)  # explicit: BenchOptions' defaults are the chosen set
+    sd = {"gyro_timing": "end", "acc_lp_filter": "strapdown", "acc_lp_samples": 857.0}
     grid = {
-        "gated": {},
-        "decoupled": dec,
-        "decoupled, acc weight 1": {**dec, "acc_norm_weight": 1.0},
-        "decoupled, acc weight 3": {**dec, "acc_norm_weight": 3.0},
-        "decoupled, acc low-pass 285, R_acc 0.01": lp,
-        "decoupled, acc low-pass 285, R_acc 0.01, acc weight 1": {**lp, "acc_norm_weight": 1.0},
-        "decoupled, acc low-pass 285, R_acc 0.01, acc weight 3": {**lp, "acc_norm_weight": 3.0},
-        "decoupled, acc low-pass 100, R_acc 0.02, acc weight 3": {**dec, "acc_lp_samples": 100.0,
-                                                                  "R_sigma": (0.02, 0.02, 0.03), "acc_norm_weight": 3.0},
-        "decoupled, acc low-pass 285, R_acc 0.01, acc weight 1, field weight 5": {**lp, "acc_norm_weight": 1.0,
-                                                                                  "mag_dev_weight": 5.0},
+        "previous tuned set (direction low-pass 285, R_acc 0.01, acc weight 1)": dict(PREVIOUS_TUNED),
+        "strapdown 3 s, R_acc 0.003, R_mag 0.03": {**sd, "R_sigma": (0.003, 0.003, 0.03)},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1": {**sd, "R_sigma": (0.003, 0.003, 0.1)},
+        "strapdown 2 s, R_acc 0.003, R_mag 0.1": {**sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1)},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1, acc weight 1": {**sd, "R_sigma": (0.003, 0.003, 0.1),
+                                                              "acc_norm_weight": 1.0},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1, field reference 10 s": {**sd, "R_sigma": (0.003, 0.003, 0.1),
+                                                                       "mag_ref_samples": 2857.0},
+        "strapdown 3 s, R_acc 0.003, R_mag 0.1, field reference 10 s, field weight 5": {
+            **sd, "R_sigma": (0.003, 0.003, 0.1), "mag_ref_samples": 2857.0, "mag_dev_weight": 5.0},
+        "strapdown 2 s, R_acc 0.003, R_mag 0.1, rest detection 0.02 rad/s, bias 5e-4": {
+            **sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1), "rest_rate": 0.02,
+            "P0_sigma": (0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), "Q_sigma": (0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7)},
+        "strapdown 2 s, R_acc 0.003, R_mag 0.1, rest detection 0.01 rad/s, bias 2e-4": {
+            **sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1), "rest_rate": 0.01,
+            "P0_sigma": (0.0, 0.0, 0.0, 0.0, 2e-4, 2e-4, 2e-4), "Q_sigma": (0.0, 0.0, 0.0, 1e-8, 1e-8, 1e-8)},
+        "strapdown 2 s, R_acc 0.003, R_mag 0.1, rest detection 0.02 rad/s, bias 5e-4, no field weighting": {
+            **sd, "acc_lp_samples": 571.0, "R_sigma": (0.003, 0.003, 0.1), "rest_rate": 0.02,
+            "P0_sigma": (0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), "Q_sigma": (0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7),
+            "mag_dev_weight": 0.0, "mag_dev_samples": 1.0},
     }
     return {label: {**base, **extra} for label, extra in grid.items()}
 
 
 def _run_candidate(fields: dict):
     fields = dict(fields)
-    sigma = fields.pop("R_sigma", None)
-    return ours(BenchOptions(**fields), **({"R_sigma": sigma} if sigma else {}))
+    sigmas = {name: tuple(fields.pop(name)) for name in ("R_sigma", "Q_sigma", "P0_sigma") if name in fields}
+    return ours(BenchOptions(**fields), **sigmas)
 
 
 def folds(names: list[str], k: int = 3) -> list[list[str]]:
@@ -237,7 +270,10 @@ def plot(trials, cache: Cache, path: Path, labels) -> None:
     ax.set_yscale("log")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=7)
-    ax.set_title("Total attitude RMSE per BROAD trial (BROAD's measure, no heading offset removed)")
+    means = ", ".join(f"{label.split(' (')[0]} {np.mean([cache.get(label, t, runs[label])[0] for t in trials]):.2f}"
+                      for label in labels)
+    ax.set_title(f"Total attitude RMSE per BROAD trial, {len(trials)} trials (BROAD's measure, no heading offset "
+                 f"removed; benchmarks/broad_accuracy.py)\nmean total: {means} deg", fontsize=9)
     save_figure(fig, path)
 
 
@@ -247,6 +283,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=None, help="JSON file keeping the per-trial scores")
     ap.add_argument("--tune", action="store_true", help="run the leave-trials-out selection instead of the table")
     ap.add_argument("--plot", type=Path, default=None, help="also write the bar chart of total RMSE")
+    ap.add_argument("--without-ahrs", action="store_true",
+                    help="leave the ahrs filters out of the table (pure Python: minutes per trial)")
     args = ap.parse_args(argv)
     start = time.perf_counter()
     trials = load(args.data)
@@ -254,13 +292,15 @@ def main(argv=None) -> int:
     if args.tune:
         tune(trials, cache)
     else:
-        print(table(trials, cache))
+        labels = [label for label, _ in rows() if not (args.without_ahrs and label.startswith("ahrs"))]
+        print(table(trials, cache, labels))
         print(f"\nRMSE in deg (total / heading / inclination) over the movement samples, BROAD's measures, no "
               f"heading offset removed. Data: {BROAD_CITATION}.")
         if args.plot:
-            plot(trials, cache, args.plot, ["MEKF, the tuned set (MEKF_TUNED)", "VQF, causal, default parameters",
+            plot(trials, cache, args.plot, ["MEKF, the tuned set (MEKF_TUNED, the bench default)",
+                                             "VQF, causal, default parameters", "MEKF, previous tuned set (PREVIOUS_TUNED)",
                                              "FKEqb vectors heading, gated, field weighting 2/500 (bench default "
-                                             "before #19)", f"ahrs Madgwick, gain {MADGWICK_GAIN:g}"])
+                                             "before #19)"])
     print(f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
     return 0
 

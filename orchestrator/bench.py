@@ -57,7 +57,8 @@ from .results import CsvWriter
 from fmus.errors import AirbearingError
 
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
-           "bench_system", "run_bench", "run_core", "align_recording",
+           "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
+           "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
            "magnetic_north_check", "BenchError", "plot_bench"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
@@ -69,6 +70,9 @@ _AXES = ("x", "y", "z")
 class BenchError(AirbearingError, ValueError):
     """A bench run that cannot be made (bad options, or a recording unusable for them)."""
 
+
+#: which step a gyro sample drives (:class:`BenchOptions` ``gyro_timing``)
+GYRO_TIMINGS = ("auto", "start", "end")
 
 #: what feeds the estimator -> the component's name
 SOURCES = {"table": "recording", "fmu": "player"}
@@ -104,16 +108,24 @@ class BenchOptions:
     source : str
         ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
-    acc_lp_samples
+    acc_lp_samples, acc_lp_filter, mag_ref_samples
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise and
-        the accelerometer's low-pass
-        (:class:`fmus.estimator.ekf.FilterConfig`).
+        the accelerometer's low-pass (:class:`fmus.estimator.ekf.FilterConfig`).
+    gyro_timing : str
+        :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
+        ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
+        is the rate over ``(t_k-1, t_k]``, as VQF integrates it: it drives the step that ends
+        at ``t_k``, so the source shows it at ``t_k-1``) or ``auto`` (default: the recording's
+        ``gyro_timing`` header key if it has one, else ``end`` for a BROAD ``.mat``, whose
+        authors' filter integrates it so, ``start`` for any other; :func:`gyro_timing`). Either way the attitude at ``t_k`` depends on no sample stamped
+        after ``t_k``; with ``end`` the published ``w_hat`` at ``t_k`` is the rate of the
+        sample stamped ``t_k+1``. ``end`` needs ``source = table``.
     """
 
-    # defaults: the one setting of docs/bench.md's table chosen for all three BROAD trials
-    variant: str = "FKEqb"
+    # defaults: the one MEKF set chosen on all 21 BROAD trials (docs/bench.md; benchmarks/broad_accuracy.py --tune)
+    variant: str = "MEKF"
     measurement: str = "vectors"
-    tuning: str = "gated"
+    tuning: str = "broad"
     q_noise: str = "density"
     mag_mode: str = "heading"
     acc_norm_weight: float = 0.0
@@ -130,17 +142,25 @@ class BenchOptions:
     source: str = "table"
     bias_model: str = "walk"
     bias_tau: float = 1000.0
-    rest_rate: float = 0.0
+    rest_rate: float = 0.02
     rest_samples: float = 100.0
     rest_sigma: float = 1e-3
     rest_acc: float = 0.05
-    heading_decoupled: bool = False
+    heading_decoupled: bool = True
     gyro_scale_sigma: float = 0.0
-    acc_lp_samples: float = 1.0
+    acc_lp_samples: float = 571.0  # 2 s at BROAD's 285.7 Hz
+    acc_lp_filter: str = "strapdown"
+    mag_ref_samples: float = 0.0
+    gyro_timing: str = "auto"
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
             raise BenchError(f"source {self.source!r}: choose one of {', '.join(SOURCES)}")
+        if self.gyro_timing not in GYRO_TIMINGS:
+            raise BenchError(f"gyro_timing {self.gyro_timing!r}: choose one of {', '.join(GYRO_TIMINGS)}")
+        if self.gyro_timing == "end" and self.source != "table":
+            raise BenchError("gyro_timing 'end' shifts the gyro column by one sample, which the RecordingPlayer FMU "
+                             "does not do: use source 'table'")
         if self.measurement not in ("accmag", "vectors"):
             raise BenchError(f"measurement {self.measurement!r}: a recording has accelerometer and magnetometer "
                              "readings, choose accmag or vectors")
@@ -240,6 +260,93 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
     return None, {"still_interval_s": None}
 
 
+def gyro_timing(rec: Recording, options: BenchOptions) -> str:
+    """``start`` or ``end``: the options' ``gyro_timing``, ``auto`` resolved for the recording.
+
+    Raises
+    ------
+    BenchError
+        For ``end`` (given or resolved) with ``source = fmu``.
+    """
+    timing = options.gyro_timing
+    if timing == "auto":
+        declared = str(rec.meta.get("gyro_timing", "")).strip()
+        if declared in ("start", "end"):
+            timing = declared
+        else:
+            timing = "end" if "BROAD" in str(rec.meta.get("format", "")) else "start"
+    if timing == "end" and options.source != "table":
+        raise BenchError(f"{rec.source}: gyro timing 'end' shifts the gyro column by one sample, which the "
+                         "RecordingPlayer FMU does not do: use source 'table' or gyro_timing 'start'")
+    return timing
+
+
+def fed_gyro(rec: Recording, options: BenchOptions) -> np.ndarray:
+    """The gyro samples as the estimator sees them, row ``k`` at ``t_k`` (:class:`BenchOptions` ``gyro_timing``).
+
+    ``start``: the recording's; ``end``: advanced by one sample (row ``k`` is the sample stamped
+    ``t_k+1``, which drives the step ``[t_k, t_k+1)``; the last row repeats the last sample).
+    """
+    if gyro_timing(rec, options) == "end":
+        return np.vstack((rec.gyro[1:], rec.gyro[-1:]))
+    return rec.gyro
+
+
+#: The magnetometer disagrees with the reference field when its magnitude (median over the recording, or the
+#: still interval's against a field the recording declares) departs by more than this fraction ...
+FIELD_NORM_TOLERANCE = 0.10
+#: ... or, against a declared field, its dip at rest by more than this (deg)
+FIELD_DIP_TOLERANCE_DEG = 5.0
+
+
+def reference_field_report(rec: Recording, al: Alignment) -> tuple[dict, list[str]]:
+    """Where the reference field (declination, dip, norm) comes from, and warnings where the magnetometer disagrees.
+
+    The declination is the recording's (``mag_reference``) if it declares a field, else 0
+    (magnetic north); dip and norm are always those the magnetometer reads during the still
+    interval (:func:`fmus.estimator.alignment.self_align`). Warnings: the median magnitude of
+    the field over the recording departs from the reference's by more than
+    :data:`FIELD_NORM_TOLERANCE`; a declared field's dip or magnitude departs from the still
+    interval's by more than :data:`FIELD_DIP_TOLERANCE_DEG` or :data:`FIELD_NORM_TOLERANCE`.
+
+    Returns
+    -------
+    report : dict
+        ``declination_deg``, ``dip_deg``, ``norm_nT``, ``source`` (per quantity: ``recording``
+        or ``alignment``), ``median_norm_over_recording_nT`` and, for a declared field, its
+        ``declared_dip_deg`` and ``declared_norm_nT``.
+    warnings : list of str
+        One line each, naming the quantity, both values and what to do.
+    """
+    m = np.asarray(al.m_ref, dtype=float)
+    norm = float(np.linalg.norm(m))
+    declared = rec.mag_reference_nT is not None
+    report = {"declination_deg": al.declination * _DEG, "dip_deg": al.dip * _DEG, "norm_nT": norm,
+              "source": {"declination": "recording" if declared else "alignment (magnetic north: 0)",
+                         "dip": "alignment", "norm": "alignment"}}
+    warnings: list[str] = []
+    norms = np.linalg.norm(rec.mag, axis=1)
+    norms = norms[np.isfinite(norms)]
+    median = float(np.median(norms)) if norms.size else math.nan
+    report["median_norm_over_recording_nT"] = median
+    if math.isfinite(median) and abs(median / norm - 1.0) > FIELD_NORM_TOLERANCE:
+        warnings.append(f"magnetometer: the field's magnitude over the recording (median {median:.0f} nT) differs from "
+                        f"the reference's ({norm:.0f} nT, still interval) by {median / norm - 1.0:+.0%}: a magnet or "
+                        "iron near the sensor; keep the field-deviation weighting on (mag_dev_weight) or calibrate "
+                        "the magnetometer")
+    if declared:
+        d = np.asarray(rec.mag_reference_nT, dtype=float)
+        d_norm = float(np.linalg.norm(d))
+        d_dip = math.degrees(math.atan2(d[2], math.hypot(d[0], d[1])))
+        report["declared_dip_deg"], report["declared_norm_nT"] = d_dip, d_norm
+        if abs(d_dip - report["dip_deg"]) > FIELD_DIP_TOLERANCE_DEG or abs(norm / d_norm - 1.0) > FIELD_NORM_TOLERANCE:
+            warnings.append(f"magnetometer: at rest it reads dip {report['dip_deg']:.1f} deg and {norm:.0f} nT where "
+                            f"the recording's mag_reference declares dip {d_dip:.1f} deg and {d_norm:.0f} nT; its "
+                            "declination is used, dip and magnitude are the sensor's: check mag_reference and the "
+                            "magnetometer's calibration")
+    return report, warnings
+
+
 def _initial_quaternion(rec: Recording, al: Optional[Alignment]) -> tuple:
     if al is not None:
         return al.q0
@@ -267,7 +374,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "rest_sigma": float(options.rest_sigma), "rest_acc": float(options.rest_acc),
                "heading_decoupled": int(options.heading_decoupled),
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
-               "acc_lp_samples": float(options.acc_lp_samples)}
+               "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter,
+               "mag_ref_samples": float(options.mag_ref_samples)}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
         p[name] = float(v)
     for axis, v in zip(_AXES, bias):
@@ -282,12 +390,13 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
 
 
 def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = None, source: str = "fmu",
-                 rec: Optional[Recording] = None) -> System:
+                 rec: Optional[Recording] = None, gyro: Optional[np.ndarray] = None) -> System:
     """Source -> estimator, the gyro, accelerometer and magnetometer connected.
 
     ``source`` ``"fmu"``: the RecordingPlayer FMU reads ``recording`` (component ``player``);
     ``"table"``: the samples of ``rec`` (read from ``recording`` if not given) as a signal
-    table (component ``recording``). Either passes missing samples (NaN) on: the estimator
+    table (component ``recording``; ``gyro``, if given, replaces the recording's gyro
+    columns: :func:`fed_gyro`). Either passes missing samples (NaN) on: the estimator
     holds the gyro or skips the update and counts them, so they are data, not a fault.
     """
     from fmus.build import ensure_built
@@ -300,8 +409,8 @@ def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = No
                              nonfinite_ok=True)
     else:
         rec = rec if rec is not None else read_recording(recording)
-        columns = {f"{sensor}_{axis}": getattr(rec, sensor)[:, i] for sensor in _SENSOR_UNITS
-                   for i, axis in enumerate(_AXES)}
+        data = {"gyro": rec.gyro if gyro is None else gyro, "acc": rec.acc, "mag": rec.mag}
+        columns = {f"{sensor}_{axis}": data[sensor][:, i] for sensor in _SENSOR_UNITS for i, axis in enumerate(_AXES)}
         system.add_table(name, rec.time, columns, units={c: _SENSOR_UNITS[c.split("_")[0]] for c in columns},
                          nonfinite_ok=True, description=f"recording {Path(str(recording)).name}")
     system.add_component("estimator", paths["estimator"], parameters=parameters)
@@ -373,8 +482,9 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         raise BenchError(f"{rec.source}: the time stamps are not uniform (largest deviation from the median step "
                          f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
     al, align_report = align_recording(rec, options)
+    field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
     params = estimator_parameters(rec, options, al)
-    system = bench_system(Path(recording), params, fmu_dir, options.source, rec)
+    system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]
     n = len(rec)
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
@@ -397,8 +507,11 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "estimator": {k: params[k] for k in ("variant", "measurement", "tuning", "q_noise", "mag_mode",
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "bias_model",
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
-                                             "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples")},
+                                             "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
+                                             "acc_lp_filter", "mag_ref_samples")} | {"gyro_timing": gyro_timing(rec, options)},
         "alignment": align_report,
+        "reference_field": field_report,
+        "warnings": field_warnings,
         "algorithm": f"gauss-seidel, order {SOURCES[options.source]}, estimator; step = the recording's period",
         "source": ("signal table in the master (component recording)" if options.source == "table"
                    else "RecordingPlayer FMU (component player)"),
@@ -516,7 +629,7 @@ def run_core(rec: Recording, options: BenchOptions, al: Optional[Alignment] = No
     h = rec.timing()["period_s"]
     n = len(rec)
     t0 = float(rec.time[0])
-    gyro, acc, mag = rec.gyro.tolist(), rec.acc.tolist(), rec.mag.tolist()
+    gyro, acc, mag = fed_gyro(rec, options).tolist(), rec.acc.tolist(), rec.mag.tolist()
     out = np.empty((n, 4))
     step = est.step
     for k in range(n):

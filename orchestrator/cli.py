@@ -531,7 +531,7 @@ def cmd_bench(args) -> int:
     options = BenchOptions(variant=args.variant, measurement=args.measurement, tuning=args.tuning,
                            q_noise=args.q_noise, mag_mode=args.mag_mode, mag_dev_weight=args.mag_dev_weight,
                            mag_dev_samples=args.mag_dev_samples, align=not args.no_align,
-                           record_all=args.record_all, source=args.source)
+                           record_all=args.record_all, source=args.source, gyro_timing=args.gyro_timing)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
     bar: list = []  # (update, close), made at the first sample, when the number of samples is known
 
@@ -555,6 +555,13 @@ def cmd_bench(args) -> int:
         print(f"self-alignment: still interval {al['still_interval_s']:.2f} s, initial angles "
               f"{_fmt(al['initial_euler_deg'], 2)} deg, gyro bias {_fmt(al['gyro_bias_deg_s'], 4)} deg/s, "
               f"field dip {al['field_dip_deg']:.2f} deg")
+    field = s.get("reference_field")
+    if field:
+        src = field["source"]
+        print(f"reference field: declination {field['declination_deg']:.2f} deg ({src['declination']}), dip "
+              f"{field['dip_deg']:.2f} deg ({src['dip']}), {field['norm_nT']:.0f} nT ({src['norm']})")
+    for warning in s.get("warnings", []):
+        print(f"warning: {warning}")
     acc = s.get("accuracy")
     if acc and acc.get("total_rmse_deg") is not None:
         print(f"RMSE over {acc['over']} [deg]: total {acc['total_rmse_deg']:.3f}, heading {acc['heading_rmse_deg']:.3f}, "
@@ -763,7 +770,7 @@ def _parser() -> argparse.ArgumentParser:
     defaults = _bench_defaults()
     bn.add_argument("--variant", default=defaults.variant, choices=["FKEq", "FKEqb", "MEKF"], help="the filter")
     bn.add_argument("--measurement", default=defaults.measurement, choices=["accmag", "vectors"])
-    bn.add_argument("--tuning", default=defaults.tuning, help="tuning preset (document, bias, recorded, gated)")
+    bn.add_argument("--tuning", default=defaults.tuning, help="tuning preset (document, bias, recorded, gated, broad)")
     bn.add_argument("--q-noise", default=defaults.q_noise, choices=["density", "step"])
     bn.add_argument("--mag-mode", default=defaults.mag_mode, choices=["full", "heading"],
                     help="vectors: magnetometer use")
@@ -777,6 +784,9 @@ def _parser() -> argparse.ArgumentParser:
     bn.add_argument("--source", choices=("table", "fmu"), default=defaults.source,
                     help="what feeds the estimator: a signal table in the master (default, faster) or the "
                          "RecordingPlayer FMU (every component an FMU)")
+    bn.add_argument("--gyro-timing", choices=("auto", "start", "end"), default=defaults.gyro_timing,
+                    help="which step a gyro sample drives: start (the step from its time stamp), end (the step "
+                         "ending at it, BROAD's) or auto (default: end for BROAD, start otherwise)")
     bn.add_argument("--out", type=Path, help="output folder (default out/bench-<recording name>)")
     bn.add_argument("--fmu-dir", type=Path, default=None, help="build folder of the FMUs")
     bn.add_argument("--no-plots", action="store_true")

@@ -282,5 +282,170 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert "RMSE over movement samples [deg]: total" in text and "still interval" in text
+    assert "reference field: declination 0.00 deg (alignment (magnetic north: 0))" in text
+    assert "warning:" not in text
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["reference_field"]["source"] == {"declination": "alignment (magnetic north: 0)",
+                                                     "dip": "alignment", "norm": "alignment"}
+    assert summary["warnings"] == []
     assert (tmp_path / "o" / "attitude_error.png").is_file()
     assert main(["bench", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o2")]) == 1
+
+
+# -- which step a gyro sample drives (gyro_timing) -----------------------------------------------------
+def test_gyro_timing_end_is_the_start_convention_one_sample_later():
+    """A recording whose gyro sample stamped t_k is the rate over (t_k-1, t_k] (the synthetic gyro
+    moved one sample later), replayed with gyro_timing = end, gives bit for bit the attitude of the
+    original replayed with the estimator's own zero-order hold (start)."""
+    import dataclasses
+
+    rec = synthesize_recording(duration_s=6.0, still_s=2.0, seed=4)
+    later = dataclasses.replace(rec, gyro=np.vstack((rec.gyro[:1], rec.gyro[:-1])))
+    start = BenchOptions("MEKF", "vectors", "recorded")
+    end = BenchOptions("MEKF", "vectors", "recorded", gyro_timing="end")
+    al, _ = align_recording(rec, start)
+    np.testing.assert_array_equal(run_core(later, end, al), run_core(rec, start, al))
+    assert not np.array_equal(run_core(later, start, al), run_core(rec, start, al))
+
+
+def test_gyro_timing_end_is_causal():
+    """gyro_timing = end: changing every sensor sample from t_j on leaves the attitude before t_j as it
+    was and changes the one at t_j (the gyro sample stamped t_j drives the step that ends there)."""
+    import dataclasses
+
+    rec = synthesize_recording(duration_s=6.0, still_s=2.0, seed=4)
+    j = 1200
+    changed = dataclasses.replace(rec, gyro=rec.gyro.copy(), acc=rec.acc.copy(), mag=rec.mag.copy())
+    changed.gyro[j:] += 0.05
+    changed.acc[j + 1:] *= 1.1
+    changed.mag[j + 1:, 0] += 5000.0
+    options = BenchOptions("MEKF", "vectors", "recorded", gyro_timing="end")
+    al, _ = align_recording(rec, options)
+    a, b = run_core(rec, options, al), run_core(changed, options, al)
+    np.testing.assert_array_equal(a[:j], b[:j])
+    assert not np.array_equal(a[j], b[j])
+
+
+def test_gyro_timing_end_needs_the_signal_table():
+    with pytest.raises(BenchError, match="gyro_timing 'end' .* use source 'table'"):
+        BenchOptions(gyro_timing="end", source="fmu")
+    with pytest.raises(BenchError, match="gyro_timing 'middle': choose one of auto, start, end"):
+        BenchOptions(gyro_timing="middle")
+
+
+def test_gyro_timing_auto_is_end_for_broad_and_start_otherwise():
+    """auto: a BROAD recording is replayed with gyro timing end (the RecordingPlayer FMU then refused,
+    naming the fix), any other with start."""
+    from orchestrator.bench import gyro_timing
+
+    import dataclasses
+
+    rec = synthesize_recording(duration_s=2.0, still_s=1.0, seed=4)
+    assert gyro_timing(rec, BenchOptions()) == "start"
+    assert gyro_timing(rec, BenchOptions(source="fmu")) == "start"
+    broad = dataclasses.replace(rec, meta={"format": "BROAD .mat"}, source="trial.mat")
+    assert gyro_timing(broad, BenchOptions()) == "end"
+    assert gyro_timing(broad, BenchOptions(gyro_timing="start", source="fmu")) == "start"
+    with pytest.raises(BenchError, match=r"^trial.mat: gyro timing 'end' .* use source 'table' or gyro_timing 'start'$"):
+        gyro_timing(broad, BenchOptions(source="fmu"))
+
+
+# -- the reference field: where it comes from, and a magnetometer that disagrees -------------------------
+def test_reference_field_is_the_alignments_and_a_clean_recording_gives_no_warning():
+    """A clean synthetic recording (field 13 300 / 0 / 39 400 nT NED, dip 71.35 deg): the reference
+    field is estimated during alignment, its dip and norm within 0.5 deg and 1 % of the simulated, no
+    warning."""
+    from orchestrator.bench import reference_field_report
+
+    rec = synthesize_recording(duration_s=8.0, still_s=3.0, seed=2)
+    al, _ = align_recording(rec, BenchOptions())
+    report, warnings = reference_field_report(rec, al)
+    assert report["source"] == {"declination": "alignment (magnetic north: 0)", "dip": "alignment", "norm": "alignment"}
+    assert report["dip_deg"] == pytest.approx(math.degrees(math.atan2(39400.0, 13300.0)), abs=0.5)
+    assert report["norm_nT"] == pytest.approx(math.hypot(13300.0, 39400.0), rel=0.01)
+    assert warnings == []
+
+
+def test_a_field_that_changes_after_the_still_interval_is_warned_about():
+    """The field 30 % stronger after the still interval (a magnet brought near): one warning naming the
+    magnitude over the recording and the reference's."""
+    import dataclasses
+
+    from orchestrator.bench import reference_field_report
+
+    rec = synthesize_recording(duration_s=8.0, still_s=2.0, seed=2)
+    mag = rec.mag.copy()
+    mag[rec.movement] *= 1.3
+    rec = dataclasses.replace(rec, mag=mag)
+    al, _ = align_recording(rec, BenchOptions())
+    _, warnings = reference_field_report(rec, al)
+    assert len(warnings) == 1
+    assert warnings[0].startswith("magnetometer: the field's magnitude over the recording") and "by +30%" in warnings[0]
+
+
+def test_a_declared_field_the_magnetometer_disagrees_with_is_warned_about():
+    """A recording declaring mag_reference (NED) with a dip of 60 deg where the sensor reads 71 deg:
+    the declination is the recording's, dip and norm the alignment's, and one warning names both dips."""
+    import dataclasses
+
+    from orchestrator.bench import reference_field_report
+
+    declared = (20000.0 * math.cos(math.radians(60.0)) * math.cos(0.1),
+                20000.0 * math.cos(math.radians(60.0)) * math.sin(0.1), 20000.0 * math.sin(math.radians(60.0)))
+    rec = dataclasses.replace(synthesize_recording(duration_s=8.0, still_s=3.0, seed=2), mag_reference_nT=declared)
+    al, _ = align_recording(rec, BenchOptions())
+    report, warnings = reference_field_report(rec, al)
+    assert report["source"]["declination"] == "recording" and report["declination_deg"] == pytest.approx(
+        math.degrees(0.1), abs=1e-9)
+    assert report["declared_dip_deg"] == pytest.approx(60.0, abs=1e-9)
+    assert len(warnings) == 1 and "dip 71." in warnings[0] and "declares dip 60.0 deg" in warnings[0]
+    clean = dataclasses.replace(rec, mag_reference_nT=(13300.0 * math.cos(0.1), 13300.0 * math.sin(0.1), 39400.0))
+    al, _ = align_recording(clean, BenchOptions())
+    assert reference_field_report(clean, al)[1] == []
+
+
+# -- defaults that do not overfit BROAD -----------------------------------------------------------------
+@pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
+def test_bench_default_stays_within_a_tenth_of_a_degree_of_the_document_filter(case, rate):
+    """Not BROAD: a synthetic recording from our own model (60 s, 10 s still, 285.7 Hz) with the
+    document's sensor noise (gyro mu = 0.322 deg/s, accelerometer 8e-4 g, magnetometer 4 nT; SPEC.md
+    section 3), the site's field declared. The bench default's total RMSE is within 0.1 deg of the
+    document's filter (FKEqb, vectors, heading, the document tuning, no field weighting)."""
+    import dataclasses
+
+    from fmus.estimator.tunings import CHAPTER6_MU
+
+    m_ref = (16880.0, -6820.0, -14220.0)
+    rec = dataclasses.replace(synthesize_recording(duration_s=60.0, still_s=10.0, rate=rate, gyro_sigma=CHAPTER6_MU[0],
+                                                   acc_sigma_g=8e-4, mag_sigma_nT=4.0, m_ref_ned_nT=m_ref, seed=5),
+                              mag_reference_nT=m_ref)
+
+    def total(options):
+        al, _ = align_recording(rec, options)
+        q = run_core(rec, options, al)
+        return error_rmse(ours_to_reference_quaternion(q, "ENU", "body-to-reference"),
+                          ours_to_reference_quaternion(rec.q_ref, "ENU", "body-to-reference"),
+                          rec.movement)["total_rmse_deg"]
+
+    default = total(BenchOptions())
+    document = total(BenchOptions("FKEqb", "vectors", "document", mag_dev_weight=0.0, mag_dev_samples=1.0))
+    print(f"\n{case}: total RMSE bench default {default:.3f} deg, document filter {document:.3f} deg")
+    assert document < 0.1  # the comparison is made where the document's filter works
+    assert abs(default - document) < 0.1
+
+
+def test_bench_default_is_the_tuned_set_of_the_accuracy_benchmark():
+    """BenchOptions() is benchmarks/broad_accuracy.py's MEKF_TUNED (the set chosen on all 21 BROAD trials)
+    bit for bit, on a recording replayed with BROAD's gyro timing."""
+    import dataclasses
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from broad_accuracy import MEKF_TUNED
+
+    rec = dataclasses.replace(synthesize_recording(duration_s=6.0, still_s=2.0, seed=4), meta={"format": "BROAD .mat"})
+    fields = dict(MEKF_TUNED)
+    sigmas = {name: tuple(fields.pop(name)) for name in ("R_sigma", "Q_sigma", "P0_sigma") if name in fields}
+    tuned = BenchOptions(**fields)
+    al, _ = align_recording(rec, tuned)
+    np.testing.assert_array_equal(run_core(rec, BenchOptions(), al), run_core(rec, tuned, al, **sigmas))

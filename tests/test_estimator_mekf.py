@@ -352,3 +352,131 @@ def test_gyro_scale_noise_grows_the_attitude_variance_with_the_rate():
         f.propagate((0.0, 0.0, 2.0), 0.01)
         grown[s] = f.P[2, 2]
     assert grown[0.01] - grown[0.0] == pytest.approx((0.01 * 2.0) ** 2 * 0.01, rel=1e-9)
+
+
+# -- the accelerometer low-pass of the specific force (acc_lp_filter) ----------------------------------------
+def test_butterworth_coefficients_match_scipy():
+    """The second-order Butterworth of time constant tau (cut-off sqrt(2) / (2 pi tau) per sample) has
+    scipy.signal.butter's coefficients at that cut-off (bilinear, pre-warped), and unit gain at zero
+    frequency."""
+    from scipy.signal import butter
+
+    from fmus.estimator.mekf import butterworth_coefficients
+
+    tau = 857.0
+    b0, b1, b2, a1, a2 = butterworth_coefficients(tau)
+    b, a = butter(2, 2.0 * math.sqrt(2.0) / (2.0 * math.pi * tau))  # Wn relative to Nyquist (0.5 per sample)
+    np.testing.assert_allclose([b0, b1, b2], b, rtol=1e-9)
+    np.testing.assert_allclose([1.0, a1, a2], a, rtol=1e-9)
+    assert (b0 + b1 + b2) / (1.0 + a1 + a2) == pytest.approx(1.0, abs=1e-9)  # 1 + a1 + a2 ~ 1e-5: rounding
+
+
+def test_strapdown_low_pass_does_not_depend_on_the_estimate():
+    """acc_lp_filter = strapdown: the low-passed direction (the vector residual plus h of the prior) is
+    the same for two filters started 10 deg apart and corrected differently: the low-pass runs in
+    the gyro-only frame, the measurement is a function of the sensor data and the bias estimate alone
+    (frozen here: bias sigmas 1e-12 rad/s and 1e-14 rad/s/sqrt(s); with the gated preset's 1e-5 and
+    1e-8 the two differ by 1e-8 after 300 samples, through the bias each learns)."""
+    rng = np.random.default_rng(3)
+    w = np.array([0.3, -0.2, 0.5])
+    cfg = FilterConfig.from_tuning("MEKF", "gated", S_g=np.eye(3), acc_lp_samples=50.0,
+                                   acc_lp_filter="strapdown", R_sigma=(0.003, 0.003, 0.03),
+                                   P0_sigma=(0, 0, 0, 0, 1e-12, 1e-12, 1e-12), Q_sigma=(0, 0, 0, 1e-14, 1e-14, 1e-14))
+    filters = [MultiplicativeFilter(cfg, euler0=np.radians(e), vectors=VectorModel(DEFAULT_M_REF, "heading"))
+               for e in ((5.0, -3.0, 20.0), (12.0, 4.0, 25.0))]
+    q = euler123_to_quaternion(np.radians([5.0, -3.0, 20.0]))
+    from fmus.attitude import quaternion_transition
+
+    Phi = quaternion_transition(w, 0.01)
+    for k in range(300):
+        C = quaternion_to_dcm(q)
+        f = C @ (np.array([0.0, 0.0, -1.0]) + [0.3 * math.sin(0.05 * k), 0.0, 0.0]) + rng.standard_normal(3) * 5e-3
+        m = C @ np.array(DEFAULT_M_REF, dtype=float)
+        seen = []
+        for flt in filters:
+            h = quaternion_to_dcm(np.array(flt.quaternion())) @ np.array([0.0, 0.0, -1.0])
+            flt.update_vectors_sample(tuple(f), tuple(m))
+            seen.append(np.array(flt.vector_residual[:3]) + h)
+            flt.propagate(tuple(w), 0.01)
+        np.testing.assert_allclose(seen[0], seen[1], atol=1e-12)
+        q = Phi @ q
+    e = [math.degrees(np.linalg.norm(rotation_vector_between(np.array(flt.quaternion()), q))) for flt in filters]
+    assert abs(e[0] - e[1]) > 0.01  # the two estimates are not the same (the test is not vacuous)
+
+
+def test_strapdown_low_pass_of_the_specific_force_averages_a_translation_out():
+    """The specific force low-passed in the gyro-only frame by a second-order Butterworth
+    (acc_lp_filter = strapdown, 200 samples) beside the first-order low-pass of the direction through
+    the prior (the same 200 samples, the same R): through the 0.4 g translation the inclination error
+    stays below 2 deg, 15 % under the direction low-pass's and under half the plain MEKF's. (This
+    translation's velocity does not come back to zero, so its mean acceleration over a window is
+    not zero either: no low-pass removes it all.)"""
+    plain, _ = _disturbed_run({}, translation=True)
+    lp, _ = _disturbed_run({}, translation=True, acc_lp_samples=200.0)
+    sd, _ = _disturbed_run({}, translation=True, acc_lp_samples=200.0, acc_lp_filter="strapdown")
+    print(f"\ntranslation: max inclination error plain {plain.max():.2f}, direction low-pass {lp.max():.2f}, "
+          f"strapdown Butterworth {sd.max():.2f} deg")
+    assert sd.max() < 2.0
+    assert sd.max() < 0.85 * lp.max() and sd.max() < 0.5 * plain.max()
+
+
+def test_bad_acc_lp_filter_is_refused():
+    with pytest.raises(ParameterError, match="acc_lp_filter"):
+        FilterConfig.from_tuning("MEKF", "recorded", acc_lp_filter="median")
+
+
+def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0):
+    """Rotation about the vertical at 100 Hz, the gyro's z reading 0.2 deg/s off (the bias frozen at 0: the
+    gated preset's bias sigmas), the field 12 % stronger and 4 deg steeper from 10 s on (another place in
+    the room), field-deviation weighting 5 over 50 samples. Returns the heading error (deg) and the
+    magnitude deviation per sample."""
+    from fmus.attitude import quaternion_transition
+
+    rng = np.random.default_rng(8)
+    dt = 0.01
+    w = np.array([0.0, 0.0, 0.1])
+    q = euler123_to_quaternion(np.radians([2.0, -1.0, 10.0]))
+    cfg = FilterConfig.from_tuning("MEKF", "gated", S_g=np.eye(3), heading_decoupled=True,
+                                   mag_ref_samples=mag_ref_samples)
+    est = AttitudeEstimator(cfg, "vectors", q0=q, vectors=VectorModel(DEFAULT_M_REF, "heading", mag_dev_weight=5.0,
+                                                                      mag_dev_samples=50.0))
+    m0 = np.array(DEFAULT_M_REF, dtype=float)
+    dip0, n0 = math.atan2(m0[2], math.hypot(m0[0], m0[1])), np.linalg.norm(m0)
+    dip1 = dip0 + math.radians(4.0)
+    az = math.atan2(m0[1], m0[0])
+    m1 = 1.12 * n0 * np.array([math.cos(dip1) * math.cos(az), math.cos(dip1) * math.sin(az), math.sin(dip1)])
+    Phi = quaternion_transition(w, dt)
+    head, dev = [], []
+    for k in range(int(seconds / dt)):
+        C = quaternion_to_dcm(q)
+        m = m0 if k * dt < 10.0 else m1
+        out = est.step(Sample(tuple(w + [0.0, 0.0, math.radians(0.2)] + rng.standard_normal(3) * 1.7e-3), None,
+                              tuple(C @ np.array([0.0, 0.0, -1.0]) + rng.standard_normal(3) * 5e-3),
+                              tuple(C @ m + rng.standard_normal(3) * 100.0)), dt)
+        e_ned = C.T @ rotation_vector_between(np.array(out.q), q)
+        head.append(math.degrees(abs(e_ned[2])))
+        dev.append(est.filter.mag_deviation[0])
+        q = Phi @ q
+    return np.array(head), np.array(dev)
+
+
+def test_a_field_changed_for_good_is_believed_again_with_a_following_reference():
+    """mag_ref_samples = 500 (5 s): after the field moves for good, its deviation from the followed
+    reference decays below 0.01 and the magnetometer holds the heading: over the last 20 s the error
+    stays at the lag of the heading correction behind the gyro's 0.2 deg/s offset (about 2 deg: the
+    offset times the correction's time constant of about 10 s), below 2.5 deg and steady within 0.2 deg;
+    with the fixed reference the deviation stays at 0.12, the magnetometer is believed less and the
+    heading drifts further (past 3 deg, still growing)."""
+    fixed_head, fixed_dev = _moved_field_run(0.0)
+    head, dev = _moved_field_run(500.0)
+    print(f"\nmoved field: heading error over the last 20 s fixed {fixed_head[-2000:].max():.2f}, following "
+          f"{head[-2000:].max():.2f} deg; deviation {fixed_dev[-1]:.3f} / {dev[-1]:.3f}")
+    assert abs(fixed_dev[-1] - 0.12) < 0.01 and abs(dev[-1]) < 0.01
+    assert fixed_head[-2000:].max() > 3.0 and fixed_head[-1] > fixed_head[-2000] + 0.5
+    assert head[-2000:].max() < 2.5 and np.ptp(head[-2000:]) < 0.2
+    assert head[:900].max() < 1.0 and fixed_head[:900].max() < 1.0  # the same before the move
+
+
+def test_bad_mag_ref_samples_is_refused():
+    with pytest.raises(ParameterError, match="mag_ref_samples"):
+        FilterConfig.from_tuning("MEKF", "recorded", mag_ref_samples=0.5)

@@ -50,7 +50,15 @@ Measurements (analytic Jacobians, tested against finite differences)
   ``1 / acc_lp_samples``), and the low-passed direction, rotated back to the body, is the
   measurement: an acceleration that comes and goes (a translation back and forth, a
   vibration, the centripetal term of a rotation) averages out, gravity stays (the idea of
-  VQF's inclination correction, Laidig and Seel 2023).
+  VQF's inclination correction, Laidig and Seel 2023). ``acc_lp_filter`` says what is
+  low-passed: ``direction`` (the above), ``vector`` (the specific force itself, first order),
+  ``butterworth`` (the specific force, second-order Butterworth of time constant
+  ``acc_lp_samples``, :func:`butterworth_coefficients`), each seen through the prior, or
+  ``strapdown``: that Butterworth in the gyro-only strapdown frame (a quaternion propagated
+  with the corrected rate only, never updated), ``C(q_g) lp(C(q_g)^T f)``: as VQF filters it,
+  a measurement that depends on the data and the bias but not on the estimate, so that the
+  filter can believe it almost fully without a loop through its own corrections (through the
+  prior, ``R_acc = 0.003`` diverged on BROAD).
 - ``gyro_scale_sigma`` (relative, 0 = off): a gyro scale-factor error ``s`` acts as an angle
   noise proportional to the rate; ``(s |w|)^2 dt`` (density; ``(s |w| dt)^2`` per step) is
   added to each attitude variance, so the filter trusts the vector measurements more while
@@ -59,6 +67,10 @@ Measurements (analytic Jacobians, tested against finite differences)
   ``mag_dev_weight``, ``mag_dev_samples``: the accelerometer believed less when ``|f|``
   departs from 1 g, the magnetometer when the field's magnitude or dip departs from the
   reference, so the gyro carries the heading through a disturbance).
+- ``mag_ref_samples`` (0 = off): the reference magnitude and dip of that deviation follow the
+  measured field (exponential over ``mag_ref_samples``), so a field that changed for good is
+  believed again after a while (VQF's acceptance of a new field, Laidig and Seel 2023), while
+  a short disturbance still deviates from it.
 - Rest detection (``rest_rate > 0``): when the corrected rate ``|S_g w_g - b|``, averaged
   over ``rest_samples`` samples (exponential), and the sample's own are both below
   ``rest_rate`` (rad/s), and ``|f|`` is within ``rest_acc`` of 1 g, the table is taken to be
@@ -83,7 +95,7 @@ from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, Ve
                   _when, rotate, rotation_terms)
 from .measurements import _azimuth, _direction_terms, euler_measurement_and_jacobian
 
-__all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma"]
+__all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma", "butterworth_coefficients"]
 
 #: gyro-bias models of the MEKF
 BIAS_MODELS = ("walk", "markov")
@@ -146,6 +158,9 @@ class MultiplicativeFilter(EstimateAccess):
         m = v.m_ref
         self._m_ref_norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         self._dip_ref = math.asin(max(-1.0, min(1.0, self._r2[2])))
+        # the reference of the field deviation: (norm, dip), fixed or following the field (mag_ref_samples)
+        self._mag_ref_alpha = 1.0 / config.mag_ref_samples if config.mag_ref_samples > 0.0 else 0.0
+        self._field_ref = (self._m_ref_norm, self._dip_ref)
         self.mag_deviation = (0.0, 0.0)
         if q0 is None:
             q0 = euler123_to_quaternion(np.zeros(3) if euler0 is None else np.asarray(euler0, dtype=float))
@@ -175,6 +190,12 @@ class MultiplicativeFilter(EstimateAccess):
         self._decoupled = config.heading_decoupled
         self._acc_alpha = 1.0 / config.acc_lp_samples
         self._f_lp = None  # low-passed accelerometer direction in the reference frame (acc_lp_samples)
+        self._lp_direction = config.acc_lp_filter == "direction"
+        self._butter = (butterworth_coefficients(config.acc_lp_samples)
+                        if config.acc_lp_filter in ("butterworth", "strapdown") and config.acc_lp_samples > 1.0 else None)
+        # the gyro-only strapdown attitude (NED -> strapdown frame at the start -> body), acc_lp_filter = strapdown
+        self._strapdown = self._butter is not None and config.acc_lp_filter == "strapdown"
+        self._q_gyro = list(self._q)
         self._scale_var = config.gyro_scale_sigma ** 2
         self._rest_rate = config.rest_rate
         self._rest_alpha = 1.0 / config.rest_samples
@@ -201,12 +222,12 @@ class MultiplicativeFilter(EstimateAccess):
     def state(self) -> FilterState:
         """What the next update and propagation start from (references: nothing is changed in place)."""
         return FilterState(self._q, self._b, self.P, (self.mag_deviation, self._rate_avg, self.rest_updates,
-                                                      self._f_lp))
+                                                      self._f_lp, self._q_gyro, self._field_ref))
 
     def restore(self, state: FilterState) -> None:
         """Return to a state of :meth:`state`."""
         self._q, self._b, self.P, extra = state
-        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp = extra
+        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro, self._field_ref = extra
 
     euler_and_sigma = staticmethod(mekf_euler_and_sigma)
 
@@ -256,7 +277,10 @@ class MultiplicativeFilter(EstimateAccess):
         if self._rest_rate > 0.0 and self._rest_check(wx, wy, wz):
             wx, wy, wz = self.corrected_rate(gyro)
         self.w_corrected = (wx, wy, wz)
-        self._q = rotate(self._q, *rotation_terms(wx, wy, wz, dt, t)[:4])
+        terms = rotation_terms(wx, wy, wz, dt, t)[:4]
+        self._q = rotate(self._q, *terms)
+        if self._strapdown:
+            self._q_gyro = rotate(self._q_gyro, *terms)
         A, M = _rotation_terms(wx, wy, wz, dt)
         Phi, Qd, beta = self._propagation_buffers(dt)
         Phi[:3, :3] = A
@@ -384,25 +408,33 @@ class MultiplicativeFilter(EstimateAccess):
         psi_res = wrap_angle(self._declination - azimuth)
         ux, uy, uz = fx / nf, fy / nf, fz / nf
         if self._acc_alpha < 1.0:
-            # low-pass of the direction in the reference frame (seen through the prior), back to the body
+            # low-pass in the reference frame (seen through the prior) or the strapdown frame, back to the body
+            if self._strapdown:
+                e1, e2, e3, eta = self._q_gyro
             c11, c12, c13 = eta * eta + e1 * e1 - e2 * e2 - e3 * e3, 2.0 * (e1 * e2 + e3 * eta), 2.0 * (e1 * e3 - e2 * eta)
             c21, c22, c23 = 2.0 * (e1 * e2 - e3 * eta), eta * eta - e1 * e1 + e2 * e2 - e3 * e3, 2.0 * (e2 * e3 + e1 * eta)
             c31, c32, c33 = 2.0 * (e1 * e3 + e2 * eta), 2.0 * (e2 * e3 - e1 * eta), eta * eta - e1 * e1 - e2 * e2 + e3 * e3
-            nx = c11 * ux + c21 * uy + c31 * uz
-            ny = c12 * ux + c22 * uy + c32 * uz
-            nz = c13 * ux + c23 * uy + c33 * uz
+            vx, vy, vz = (ux, uy, uz) if self._lp_direction else (fx, fy, fz)
+            nx = c11 * vx + c21 * vy + c31 * vz
+            ny = c12 * vx + c22 * vy + c32 * vz
+            nz = c13 * vx + c23 * vy + c33 * vz
             lp = self._f_lp
-            if lp is None:
-                lp = (nx, ny, nz)
+            if self._butter is not None:
+                lp = _butterworth_step(self._butter, lp, nx, ny, nz)
+                self._f_lp = lp
             else:
-                a = self._acc_alpha
-                lp = (lp[0] + a * (nx - lp[0]), lp[1] + a * (ny - lp[1]), lp[2] + a * (nz - lp[2]))
-            self._f_lp = lp
+                if lp is None:
+                    lp = (nx, ny, nz)
+                else:
+                    a = self._acc_alpha
+                    lp = (lp[0] + a * (nx - lp[0]), lp[1] + a * (ny - lp[1]), lp[2] + a * (nz - lp[2]))
+                self._f_lp = lp
             bx = c11 * lp[0] + c12 * lp[1] + c13 * lp[2]
             by = c21 * lp[0] + c22 * lp[1] + c23 * lp[2]
             bz = c31 * lp[0] + c32 * lp[1] + c33 * lp[2]
             nb = math.sqrt(bx * bx + by * by + bz * bz)
             ux, uy, uz = bx / nb, by / nb, bz / nb
+            e1, e2, e3, eta = q0
         ya = (ux - ha[0], uy - ha[1], uz - ha[2])
         ym = (mx / nm - hm[0], my / nm - hm[1], mz / nm - hm[2])
         ra, rm = self._R_vector_sigmas2
@@ -416,9 +448,14 @@ class MultiplicativeFilter(EstimateAccess):
                   + (eta * eta - e1 * e1 - e2 * e2 + e3 * e3) * mz) / nm
             a = self._mag_alpha
             dn0, dd0 = self.mag_deviation
-            dn = dn0 + a * (nm / self._m_ref_norm - 1.0 - dn0)
-            dd = dd0 + a * (math.asin(max(-1.0, min(1.0, md))) - self._dip_ref - dd0)
+            dip = math.asin(max(-1.0, min(1.0, md)))
+            ref_norm, ref_dip = self._field_ref
+            dn = dn0 + a * (nm / ref_norm - 1.0 - dn0)
+            dd = dd0 + a * (dip - ref_dip - dd0)
             self.mag_deviation = (dn, dd)
+            if self._mag_ref_alpha > 0.0:
+                b = self._mag_ref_alpha
+                self._field_ref = (ref_norm + b * (nm - ref_norm), ref_dip + b * (dip - ref_dip))
             rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
         a1, a2, a3 = ha
         if self._heading_only:
@@ -528,6 +565,39 @@ class MultiplicativeFilter(EstimateAccess):
         if low < 0.0 and low < -1e-12 * sum(d):
             raise CovarianceError(f"{_when(t)}the covariance is not positive after the {where}: "
                                   f"diagonal element {d.index(low) + 1} is {low:.3g}")
+
+
+def butterworth_coefficients(tau_samples: float) -> tuple[float, float, float, float, float]:
+    """``(b0, b1, b2, a1, a2)`` of the second-order Butterworth low-pass of time constant ``tau_samples``.
+
+    Cut-off ``f_c = sqrt(2) / (2 pi tau)`` (per sample; the time constant as VQF states its
+    accelerometer filter's, Laidig and Seel 2023), bilinear transform with pre-warping:
+    ``C = tan(pi f_c)``, ``D = C^2 + sqrt(2) C + 1``, ``b = (C^2, 2 C^2, C^2) / D``,
+    ``a = (2 (C^2 - 1), C^2 - sqrt(2) C + 1) / D``; unit gain at zero frequency.
+    """
+    c = math.tan(math.pi * math.sqrt(2.0) / (2.0 * math.pi * tau_samples))
+    d = c * c + math.sqrt(2.0) * c + 1.0
+    b0 = c * c / d
+    return b0, 2.0 * b0, b0, 2.0 * (c * c - 1.0) / d, (1.0 - math.sqrt(2.0) * c + c * c) / d
+
+
+def _butterworth_step(coeffs, state, x, y, z) -> tuple:
+    """One step of :func:`butterworth_coefficients`' filter (transposed direct form II) on three channels.
+
+    ``state`` is ``(y_x, y_y, y_z, s0_x, .., s1_z)`` or None (the first sample: the filter
+    starts at rest on it, ``y = x``). Returns the new state; its first three are the output.
+    """
+    b0, b1, b2, a1, a2 = coeffs
+    if state is None:
+        # steady state at the input: y = x, s0 = (1 - b0) x, s1 = (b2 - a2) x
+        c0, c1 = 1.0 - b0, b2 - a2
+        return (x, y, z, c0 * x, c0 * y, c0 * z, c1 * x, c1 * y, c1 * z)
+    _, _, _, p0x, p0y, p0z, p1x, p1y, p1z = state
+    ox = b0 * x + p0x
+    oy = b0 * y + p0y
+    oz = b0 * z + p0z
+    return (ox, oy, oz, b1 * x - a1 * ox + p1x, b1 * y - a1 * oy + p1y, b1 * z - a1 * oz + p1z,
+            b2 * x - a2 * ox, b2 * y - a2 * oy, b2 * z - a2 * oz)
 
 
 def _reset_jacobian(dx) -> np.ndarray:

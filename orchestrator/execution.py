@@ -31,14 +31,14 @@ import threading
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Optional, Union
+from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
 from .errors import CosimError, OrderError, StepTimeoutError, UnknownVariableError, suggest
 from .model_description import NUMERIC, load_fmu_info
 from .ordering import check_order, derive_order
-from .results import CsvWriter
+from .results import open_writer
 from .slaves import InstancePool, Link, Slave, make_slave
 from .system import SignalTable, System, split_name
 
@@ -166,7 +166,8 @@ class SimulationResult:
     ----------
     data : numpy structured array
         One field per column: ``time`` then ``component.variable`` (String outputs as
-        Python strings, the others as floats).
+        Python strings, the others as floats); no rows when ``simulate`` was called with
+        ``keep_rows=False`` (they are in the results file).
     units : dict
         Column -> unit (``""`` where the FMU declares none).
     algorithm : str
@@ -183,6 +184,8 @@ class SimulationResult:
         with ``fmi2Terminated``), else None.
     end_time : float
         Time of the last row.
+    rows : int
+        Rows recorded (those in ``data``, unless the run was asked not to keep them).
     """
 
     data: np.ndarray
@@ -194,6 +197,7 @@ class SimulationResult:
     final: dict = field(default_factory=dict)
     terminated_by: Optional[str] = None
     end_time: float = float("nan")
+    rows: int = 0
 
     @property
     def columns(self) -> list[str]:
@@ -223,27 +227,35 @@ class SimulationResult:
 # -- the recording --------------------------------------------------------------------------
 
 class _Recorder:
-    """Fills the rows from the slaves' buffers and writes the CSV as the run goes.
+    """Fills the rows from the slaves' buffers and writes the results file as the run goes.
 
     Rows are kept in chunks of :attr:`CHUNK` rows (numeric columns in float arrays,
-    String columns, which come after the numeric ones in the file, in lists): memory
-    grows with the rows recorded, nothing is allocated for the whole run up front.
+    String columns, which come after the numeric ones in the file, in lists); nothing is
+    allocated for the whole run up front. Every ``flush_every`` rows (and at the end) the
+    new rows go to the results file and to each sink (``sink.add(columns)``, a mapping of
+    the columns of those rows); with ``keep_rows`` false the chunks already given are
+    dropped, so memory does not grow with the run.
     """
 
     CHUNK = 4096
 
     def __init__(self, t0: float, h: float, numeric: list, strings: list,
-                 csv_path: Optional[Path], flush_every: int) -> None:
+                 csv_path: Optional[Path], flush_every: int, sinks: Sequence = (), keep_rows: bool = True) -> None:
         self.t0, self.h = t0, h
         self.numeric_columns = ["time"] + [name for name, *_ in numeric]
         self.string_columns = [name for name, *_ in strings]
         self.width = len(self.numeric_columns)
         self.chunks: list[np.ndarray] = []
+        self.chunk_base = 0  # chunks dropped from the front (keep_rows false)
         self.texts: list = []
         self.rows_done = 0
+        self.rows_flushed = 0
         self.flush_every = flush_every
-        self.writer = (CsvWriter(csv_path, self.numeric_columns + self.string_columns)
+        self.writer = (open_writer(csv_path, self.numeric_columns + self.string_columns, len(self.string_columns))
                        if csv_path is not None else None)
+        self.sinks = list(sinks)
+        self.keep_rows = keep_rows
+        self.streaming = self.writer is not None or bool(self.sinks)
         self._plans = self._make_plans(numeric)
         self._strings = [(values, index) for _, values, index in strings]
         self._lock = threading.Lock()  # a watchdog may flush while the loop hangs in a step
@@ -276,32 +288,53 @@ class _Recorder:
         if self._strings:
             self.texts.append([values[i] for values, i in self._strings])
         self.rows_done += 1
-        if self.writer is not None and self.rows_done - self.writer.rows_written >= self.flush_every:
+        if self.streaming and self.rows_done - self.rows_flushed >= self.flush_every:
             self.flush()
 
     def _rows(self, a: int, b: int) -> np.ndarray:
-        """Rows ``a`` to ``b - 1`` as one array."""
+        """Rows ``a`` to ``b - 1`` as one array (rows still kept)."""
         parts = []
         while a < b:
             c, i = divmod(a, self.CHUNK)
             n = min(self.CHUNK - i, b - a)
-            parts.append(self.chunks[c][i:i + n])
+            parts.append(self.chunks[c - self.chunk_base][i:i + n])
             a += n
         return np.concatenate(parts) if len(parts) > 1 else (parts[0] if parts else np.empty((0, self.width)))
 
     def flush(self) -> None:
+        """The rows not given yet: to the results file, then to every sink."""
         with self._lock:
-            w = self.writer
-            a, b = w.rows_written, self.rows_done
-            w.write_rows(self._rows(a, b), self.texts[a:b] if self._strings else None)
+            a, b = self.rows_flushed, self.rows_done
+            if b == a:
+                return
+            rows = self._rows(a, b)
+            texts = self.texts[a - self.chunk_base * self.CHUNK:b - self.chunk_base * self.CHUNK] \
+                if self._strings else None
+            if self.writer is not None:
+                self.writer.write_rows(rows, texts)
+            if self.sinks:
+                columns = {name: rows[:, j] for j, name in enumerate(self.numeric_columns)}
+                for j, name in enumerate(self.string_columns):
+                    columns[name] = np.array([row[j] for row in texts], dtype=object)
+                for sink in self.sinks:
+                    sink.add(columns)
+            self.rows_flushed = b
+            if not self.keep_rows:
+                while self.chunks and (self.chunk_base + 1) * self.CHUNK <= b:
+                    self.chunks.pop(0)
+                    if self._strings:
+                        del self.texts[:self.CHUNK]
+                    self.chunk_base += 1
 
     def close(self) -> None:
-        if self.writer is not None:
+        if self.streaming:
             self.flush()
+        if self.writer is not None:
             self.writer.close()
 
     def result_array(self) -> np.ndarray:
-        n = self.rows_done
+        """The rows kept, as a structured array (none with ``keep_rows`` false: they were streamed)."""
+        n = self.rows_done if self.keep_rows else 0
         rows = self._rows(0, n)
         dtype = [(c, "f8") for c in self.numeric_columns] + [(c, "O") for c in self.string_columns]
         data = np.empty(n, dtype=dtype)
@@ -393,11 +426,12 @@ class _Run:
 
     def __init__(self, system: System, options: SimulationOptions, outputs: list[str],
                  csv_path: Optional[Path], pool: Optional[InstancePool],
-                 on_hang: Optional[HangHandler] = None) -> None:
+                 on_hang: Optional[HangHandler] = None, sinks: Sequence = (), keep_rows: bool = True) -> None:
         self.system = system
         self.options = options
         self.outputs = outputs
         self.csv_path = csv_path
+        self.sinks, self.keep_rows = list(sinks), keep_rows
         self.pool = pool
         self.on_hang = on_hang
         self.slaves: dict[str, Slave] = {}
@@ -470,7 +504,8 @@ class _Run:
     def run(self, observer: Optional[Observer]) -> SimulationResult:
         opts = self.options
         t0, h, n_steps = opts.start_time, opts.step, opts.n_steps
-        recorder = _Recorder(t0, h, self.numeric, self.strings, self.csv_path, opts.flush_every)
+        recorder = _Recorder(t0, h, self.numeric, self.strings, self.csv_path, opts.flush_every, self.sinks,
+                             self.keep_rows)
         self.recorder = recorder
         self.terminated_by, self.end_time, self.final = None, t0, {}
         close_errors = []
@@ -503,7 +538,7 @@ class _Run:
         if close_errors:
             raise CloseError("; ".join(close_errors))
         return SimulationResult(recorder.result_array(), dict(self.units), opts.algorithm, list(self.order), opts,
-                                self.csv_path, self.final, self.terminated_by, self.end_time)
+                                self.csv_path, self.final, self.terminated_by, self.end_time, recorder.rows_done)
 
     def _hung(self, error: StepTimeoutError) -> None:
         """From the watchdog: an in-process step has not returned; the rows so far to disk, then on_hang."""
@@ -583,7 +618,8 @@ class _Run:
 
 def simulate(system: System, options: SimulationOptions, outputs: Optional[Iterable[str]] = None,
              observer: Optional[Observer] = None, csv_path: Optional[PathLike] = None,
-             pool: Optional[InstancePool] = None, on_hang: Optional[HangHandler] = None) -> SimulationResult:
+             pool: Optional[InstancePool] = None, on_hang: Optional[HangHandler] = None,
+             sinks: Sequence = (), keep_rows: bool = True) -> SimulationResult:
     """Run a system at a fixed communication step.
 
     Parameters
@@ -598,8 +634,9 @@ def simulate(system: System, options: SimulationOptions, outputs: Optional[Itera
     observer : callable, optional
         ``observer(k, n_steps, t_k)`` after row ``k`` is recorded (progress).
     csv_path : path, optional
-        CSV written as the run goes (``time`` first, then ``component.variable``, String
-        columns last); the rows done so far are on disk when a run fails.
+        Results file written as the run goes (``time`` first, then ``component.variable``,
+        String columns last): Parquet for a ``.parquet`` suffix, else CSV
+        (:mod:`orchestrator.results`); the rows done so far are on disk when a run fails.
     pool : InstancePool, optional
         Reuse instances kept from earlier runs (``fmi2Reset``) and keep this run's.
     on_hang : callable, optional
@@ -608,6 +645,16 @@ def simulate(system: System, options: SimulationOptions, outputs: Optional[Itera
         without returning, after the rows so far are written to ``csv_path``. It cannot
         make the step return: a command line ends the process there (docs/isolation.md).
         If the step returns after all, the run raises the :class:`StepTimeoutError`.
+    sinks : sequence, optional
+        Objects given the rows as the run goes: ``sink.add(columns)`` with a mapping of
+        ``time`` and every column over the rows recorded since the last call (every
+        ``options.flush_every`` rows, and at the end or on failure), in order: a summary
+        or plot data computed in bounded memory (:class:`~orchestrator.summary.LoopSummary`,
+        :class:`~orchestrator.plots.PlotData`).
+    keep_rows : bool
+        Keep the rows in memory for the result's ``data``. False: the rows are only written
+        and given to the sinks, memory does not grow with the run, and ``data`` is empty
+        (``rows`` still counts them).
 
     Returns
     -------
@@ -628,6 +675,7 @@ def simulate(system: System, options: SimulationOptions, outputs: Optional[Itera
     if not system.components:
         raise CosimError("the system has no components")
     names = system.expand_outputs(outputs)
-    run = _Run(system, options, names, Path(csv_path) if csv_path is not None else None, pool, on_hang)
+    run = _Run(system, options, names, Path(csv_path) if csv_path is not None else None, pool, on_hang, sinks,
+               keep_rows)
     run.plan()
     return run.run(observer)

@@ -1,9 +1,13 @@
-"""Results on disk: a CSV written as the run goes.
+"""Results on disk: a CSV or a Parquet file written as the run goes.
 
 The first column is ``time`` (s), the others are named ``component.variable`` and hold
-the FMUs' values in their declared (SI) units. Values are written with ``repr`` so a file
-read back gives the same floats bit for bit. Rows are appended in chunks and flushed to
-disk after each chunk, so a failed run leaves every completed row on disk.
+the FMUs' values in their declared (SI) units (String columns last). In the CSV, values are
+written with ``repr`` so a file read back gives the same floats bit for bit; rows are
+appended in chunks and flushed to disk after each chunk, so a failed run leaves every
+completed row on disk. The Parquet file (for long runs: smaller, faster to write and read)
+holds the same columns as float64 (String columns as strings), written one row group at a
+time; its footer is written when the file is closed, so a process killed outright
+(SIGKILL) leaves a file that cannot be read (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -14,7 +18,30 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
-__all__ = ["CsvWriter", "read_csv"]
+from fmus.errors import AirbearingError
+
+__all__ = ["CsvWriter", "ParquetWriter", "RESULT_FORMATS", "result_file_name", "open_writer", "read_csv",
+           "read_parquet", "read_results", "find_results", "ResultsFileError"]
+
+#: the formats of a results file, by the name of ``--format``
+RESULT_FORMATS = ("csv", "parquet")
+
+
+class ResultsFileError(AirbearingError, ValueError):
+    """A results file that cannot be read or written as asked."""
+
+
+def result_file_name(fmt: str) -> str:
+    """``results.csv`` or ``results.parquet``.
+
+    Raises
+    ------
+    ResultsFileError
+        For a format not in :data:`RESULT_FORMATS`.
+    """
+    if fmt not in RESULT_FORMATS:
+        raise ResultsFileError(f"results format {fmt!r}: choose one of {', '.join(RESULT_FORMATS)}")
+    return f"results.{fmt}"
 
 
 class CsvWriter:
@@ -47,7 +74,9 @@ class CsvWriter:
             return
         numeric = np.asarray(rows, dtype=float).tolist()
         if texts is None:
-            text = "\n".join(",".join(map(repr, row)) for row in numeric)
+            # the list's repr formats every float with repr in C: the rows, without the brackets
+            # and with ", " -> "," (neither occurs inside a float's repr)
+            text = repr(numeric)[2:-2].replace("], [", "\n").replace(", ", ",")
         else:
             text = "\n".join(",".join([*map(repr, row), *map(_quote, strings)])
                               for row, strings in zip(numeric, texts))
@@ -70,6 +99,85 @@ class CsvWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class ParquetWriter:
+    """Append-only Parquet writer: the rows in row groups of up to :attr:`ROW_GROUP` rows.
+
+    Same interface as :class:`CsvWriter`. Rows given to :meth:`write_rows` wait in memory
+    until a row group is full (at most :attr:`ROW_GROUP` rows), so memory stays bounded;
+    :meth:`close` writes the rest and the footer (the file is readable only after it).
+
+    Parameters
+    ----------
+    path : path
+        File to write (replaced if it exists; parent folders are created).
+    columns : sequence of str
+        Header, ``time`` first; the numeric columns, then ``n_text`` String columns.
+    n_text : int
+        How many of the last columns hold strings.
+    """
+
+    ROW_GROUP = 16384
+
+    def __init__(self, path: Union[str, Path], columns: Sequence[str], n_text: int = 0) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self._pa = pa
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.columns = list(columns)
+        self.n_numeric = len(self.columns) - n_text
+        self.schema = pa.schema([(c, pa.float64()) for c in self.columns[:self.n_numeric]]
+                                + [(c, pa.string()) for c in self.columns[self.n_numeric:]])
+        self.rows_written = 0
+        self._pending: list = []
+        self._pending_rows = 0
+        self._writer = pq.ParquetWriter(str(self.path), self.schema, compression="zstd")
+
+    def write_rows(self, rows: np.ndarray, texts: Optional[Sequence[Sequence[str]]] = None) -> None:
+        """Append rows (a 2-D array of the numeric columns, and per row the String values)."""
+        if len(rows) == 0:
+            return
+        self._pending.append((np.array(rows, dtype=float), None if texts is None else [list(r) for r in texts]))
+        self._pending_rows += len(rows)
+        self.rows_written += len(rows)
+        if self._pending_rows >= self.ROW_GROUP:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the rows waiting as one row group."""
+        if not self._pending:
+            return
+        pa = self._pa
+        numeric = np.concatenate([r for r, _ in self._pending])
+        arrays = [pa.array(numeric[:, j]) for j in range(self.n_numeric)]
+        if self.n_numeric < len(self.columns):
+            texts = [row for _, t in self._pending for row in t]
+            arrays += [pa.array([str(row[j]) for row in texts], type=pa.string())
+                       for j in range(len(self.columns) - self.n_numeric)]
+        self._pending, self._pending_rows = [], 0
+        self._writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self.flush()
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self) -> "ParquetWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_writer(path: Union[str, Path], columns: Sequence[str], n_text: int = 0):
+    """A :class:`ParquetWriter` for a ``.parquet`` path, else a :class:`CsvWriter`."""
+    if Path(path).suffix == ".parquet":
+        return ParquetWriter(path, columns, n_text)
+    return CsvWriter(path, columns)
 
 
 def _quote(value: str) -> str:
@@ -102,3 +210,52 @@ def read_csv(path: Union[str, Path]) -> dict[str, np.ndarray]:
         except ValueError:  # a String column
             out[name] = np.array(col, dtype=object)
     return out
+
+
+def read_parquet(path: Union[str, Path]) -> dict[str, np.ndarray]:
+    """Read a results Parquet file back as ``{column: array}`` (floats; String columns as object arrays).
+
+    Raises
+    ------
+    ResultsFileError
+        A file that is not Parquet, or one whose run was killed before it was closed.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(str(path))
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise ResultsFileError(f"{path} cannot be read as Parquet ({exc}); a run killed outright leaves its Parquet "
+                               "file without the footer: write CSV (--format csv) where that matters") from None
+    out = {}
+    for name in table.column_names:
+        col = table.column(name)
+        if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+            out[name] = np.array(col.to_pylist(), dtype=object)
+        else:
+            out[name] = col.to_numpy().astype(float, copy=False)
+    return out
+
+
+def read_results(path: Union[str, Path]) -> dict[str, np.ndarray]:
+    """Read a results file, CSV or Parquet by its suffix, as ``{column: array}``."""
+    return read_parquet(path) if Path(path).suffix == ".parquet" else read_csv(path)
+
+
+def find_results(folder: Union[str, Path]) -> Optional[Path]:
+    """The results file of a results folder: the one its ``summary.json`` names, else
+    ``results.csv`` or ``results.parquet`` (None if there is none)."""
+    import json
+
+    folder = Path(folder)
+    try:
+        named = json.loads((folder / "summary.json").read_text()).get("results_file")
+    except (OSError, ValueError, AttributeError):
+        named = None
+    if isinstance(named, str) and (folder / Path(named).name).is_file():
+        return folder / Path(named).name
+    for fmt in RESULT_FORMATS:
+        if (folder / result_file_name(fmt)).is_file():
+            return folder / result_file_name(fmt)
+    return None

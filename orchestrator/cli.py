@@ -168,13 +168,15 @@ def cmd_simulate(args) -> int:
     steps = (scenario.stop_time - scenario.start_time) / scenario.step
     n_steps = int(round(steps)) if math.isfinite(steps) and steps < 2**53 else 0  # (refused when the run is built)
     update, close = _progress_bar(n_steps + 1, scenario.name)
+    results = out / f"results.{args.format}"
 
     def hung(error) -> None:
         # an in-process FMU stuck in its step cannot be interrupted: the rows so far and the
         # summary are written (by run_scenario); say so and end the process here
         print(f"\nairbearing: error: {error}", file=sys.stderr)
-        print(f"airbearing: the rows done so far are in {out / 'results.csv'}; summary in {out / 'summary.json'}",
-              file=sys.stderr, flush=True)
+        kept = (f"the rows done so far are in {results}" if args.format == "csv" else
+                f"{results} cannot be read (not closed; --format csv keeps the rows of a run that may hang)")
+        print(f"airbearing: {kept}; summary in {out / 'summary.json'}", file=sys.stderr, flush=True)
         os._exit(EXIT_FAILED)
 
     with _StopRequests() as stops:
@@ -184,9 +186,10 @@ def cmd_simulate(args) -> int:
 
         try:
             outcome = run_scenario(scenario, out, fmu_dir=args.fmu_dir, progress=progress, plots=not args.no_plots,
-                                   isolate=args.isolate, step_timeout=args.step_timeout, on_hang=hung)
+                                   isolate=args.isolate, step_timeout=args.step_timeout, on_hang=hung,
+                                   results_format=args.format, keep_rows=False)
         except KeyboardInterrupt as exc:
-            print(f"airbearing: {exc or 'interrupted'}; the rows done so far are in {out / 'results.csv'}, the summary "
+            print(f"airbearing: {exc or 'interrupted'}; the rows done so far are in {results}, the summary "
                   f"in {out / 'summary.json'}", file=sys.stderr)
             return 143 if "SIGTERM" in str(exc) else 130
         finally:
@@ -194,11 +197,11 @@ def cmd_simulate(args) -> int:
     s = outcome.summary
     if outcome.error is not None:
         print(f"airbearing: error: {outcome.error}", file=sys.stderr)
-        print(f"airbearing: the rows done so far are in {out / 'results.csv'}; summary in {out / 'summary.json'}",
+        print(f"airbearing: the rows done so far are in {results}; summary in {out / 'summary.json'}",
               file=sys.stderr)
         return EXIT_FAILED
     _print_summary(s)
-    print(f"results: {out / 'results.csv'}\nsummary: {out / 'summary.json'}\nplots:   "
+    print(f"results: {results}\nsummary: {out / 'summary.json'}\nplots:   "
           + ", ".join(str(out / p) for p in s["plots"]))
     return EXIT_OK
 
@@ -712,6 +715,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     s.add_argument("--record-every", type=int, metavar="N", help="record every N-th row and the last (default 1)")
     s.add_argument("--max-rows", type=int, metavar="N", help="the most rows the run may record (default 5000000)")
+    s.add_argument("--format", choices=["csv", "parquet"], default="csv",
+                   help="results file: results.csv (default; every row on disk as the run goes) or "
+                        "results.parquet (smaller and faster for long runs; readable once the run has ended)")
     s.add_argument("--isolate", metavar="NAME,...|all|default",
                    help="run these components' FMUs each in a worker process of its own, so that a crash or hang "
                         "in one ends the run with an error naming it (all: every FMU; default: those not built by "

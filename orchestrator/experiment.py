@@ -303,8 +303,13 @@ def json_ready(obj: Any) -> Any:
 def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = None,
                  progress: Optional[Callable[[int, int, float], None]] = None, plots: bool = True,
                  isolate: Union[str, Sequence[str], None] = None, step_timeout: Optional[float] = None,
-                 on_hang: Optional[Callable[[CosimError], None]] = None) -> RunOutcome:
-    """Run a scenario and write ``results.csv``, ``summary.json`` and plots into ``out_dir``.
+                 on_hang: Optional[Callable[[CosimError], None]] = None, results_format: str = "csv",
+                 keep_rows: bool = True) -> RunOutcome:
+    """Run a scenario and write ``results.csv`` (or ``.parquet``), ``summary.json`` and plots into ``out_dir``.
+
+    The summary's figures and the plots are computed from the rows as the run goes
+    (:class:`~orchestrator.summary.LoopSummary`, :class:`~orchestrator.plots.PlotData`), so
+    with ``keep_rows`` false memory does not grow with the length of the run.
 
     Parameters
     ----------
@@ -326,6 +331,11 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
         FMU's step has not returned within ``step_timeout``, after the rows so far and a
         ``summary.json`` saying so are written (from a watchdog thread: the command line
         ends the process there).
+    results_format : str
+        ``"csv"`` (``results.csv``) or ``"parquet"`` (``results.parquet``); the other
+        format's file left by an earlier run in ``out_dir`` is removed.
+    keep_rows : bool
+        Keep the rows in ``outcome.result.data`` (False: they are only in the results file).
 
     Returns
     -------
@@ -333,16 +343,16 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
         Its ``error`` is set (and nothing raised) when the simulation itself failed;
         errors building the system are raised.
     """
-    from .isolation import apply_isolation
-    from .plots import plot_generic, plot_loop
-    from .summary import summarize_generic, summarize_loop
+    from .results import result_file_name
 
     out_dir = Path(out_dir)
+    result_file_name(results_format)  # refused before anything is written
     out_dir.mkdir(parents=True, exist_ok=True)
     with folder_lock(out_dir):
         resolved = resolve_system(scenario, fmu_dir)
         try:
-            return _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_timeout, on_hang)
+            return _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_timeout, on_hang,
+                                 results_format, keep_rows)
         finally:
             resolved.cleanup()
 
@@ -373,10 +383,25 @@ def folder_lock(out_dir: Path):
         os.close(fd)
 
 
-def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_timeout, on_hang) -> RunOutcome:
+class _Renamed:
+    """A sink that hands its sinks the columns under our interface's names (undoing name mappings)."""
+
+    def __init__(self, inverse: dict, sinks: list) -> None:
+        self.inverse, self.sinks = inverse, sinks
+
+    def add(self, columns) -> None:
+        if self.inverse:
+            columns = {self.inverse.get(k, k): v for k, v in columns.items()}
+        for sink in self.sinks:
+            sink.add(columns)
+
+
+def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_timeout, on_hang,
+                  results_format, keep_rows) -> RunOutcome:
     from .isolation import apply_isolation
-    from .plots import plot_generic, plot_loop
-    from .summary import summarize_generic, summarize_loop
+    from .plots import PlotData, plot_generic, plot_loop
+    from .results import RESULT_FORMATS, result_file_name
+    from .summary import GenericSummary, LoopSummary
 
     system, options = resolved.system, resolved.options
     isolated = apply_isolation(system, isolate)
@@ -385,7 +410,10 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
     outputs = [_map_name(o, mappings) if not o.endswith(".*") and o != "*" else o for o in scenario.outputs]
     outputs = None if outputs == ["*"] else outputs
-    csv_path = out_dir / "results.csv"
+    csv_path = out_dir / result_file_name(results_format)
+    for other in RESULT_FORMATS:  # the folder holds one run: no results file of an earlier run beside ours
+        if other != results_format and (out_dir / result_file_name(other)).is_file():
+            (out_dir / result_file_name(other)).unlink()
     loop = is_reference_loop(system)
     from fmus.controller.law import (DEFAULT_J_MAX, DEFAULT_K_D, DEFAULT_K_DB, DEFAULT_K_P, DEFAULT_T_Q,
                                      automatic_rate_limit)
@@ -424,14 +452,21 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "isolated": isolated,
         "step_timeout_s": options.step_timeout,
         "versions": versions(),
+        "results_file": csv_path.name,
+        "results_format": results_format,
     }
+    results_csv = str(csv_path) if results_format == "csv" else None
+    inverse = {f"{c}.{theirs}": f"{c}.{ours}" for c, m in mappings.items() for ours, theirs in m.items()}
+    figures = LoopSummary(k_db, after=scenario.steady_after) if loop else GenericSummary()
+    plot_data = PlotData(options.start_time, options.stop_time, loop=loop) if plots else None
+    sinks = [_Renamed(inverse, [figures] + ([plot_data] if plot_data is not None else []))]
     start = time.perf_counter()
 
     def hung(exc: CosimError) -> None:
         # from the watchdog thread, while the loop is stuck in C: the summary now, then the caller
         summary.update(status="failed", error=str(exc), error_component=exc.component, error_variable=None,
                        error_time_s=exc.time, wall_time_s=time.perf_counter() - start,
-                       results_csv=str(csv_path), plots=[])
+                       results_csv=results_csv, plots=[])
         (out_dir / "summary.json").write_text(json.dumps(json_ready(summary), indent=2) + "\n")
         if on_hang is not None:
             on_hang(exc)
@@ -439,11 +474,13 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     result = None
     error = None
     try:
-        result = simulate(system, options, outputs=outputs, observer=progress, csv_path=csv_path, on_hang=hung)
+        result = simulate(system, options, outputs=outputs, observer=progress, csv_path=csv_path, on_hang=hung,
+                          sinks=sinks, keep_rows=keep_rows)
     except CosimError as exc:
         error = exc
     except KeyboardInterrupt as exc:  # Ctrl-C or a stop request: the rows so far are on disk; say so
-        summary.update(status="interrupted", error=str(exc) or "interrupted", results_csv=str(csv_path),
+        figures.close()
+        summary.update(status="interrupted", error=str(exc) or "interrupted", results_csv=results_csv,
                        wall_time_s=time.perf_counter() - start, plots=[])
         (out_dir / "summary.json").write_text(json.dumps(json_ready(summary), indent=2) + "\n")
         raise
@@ -453,29 +490,24 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     if result is not None:
         summary["status"] = "ok"
         summary["order"] = list(result.order)
-        columns = result.as_dict()
-        inverse = {f"{c}.{theirs}": f"{c}.{ours}" for c, m in mappings.items() for ours, theirs in m.items()}
-        columns = {inverse.get(k, k): v for k, v in columns.items()}
+        summary["rows"] = result.rows
         summary["end_time_s"] = result.end_time
         summary["terminated_by"] = result.terminated_by
         summary["real_time_factor"] = (result.end_time - options.start_time) / wall if wall > 0 else None
         title = f"{scenario.name} ({options.algorithm}, " + (f"seed {scenario.seed})" if scenario.seed is not None
                                                               else "no seed)")
-        if loop:
-            summary["metrics"] = summarize_loop(columns, dead_band=k_db, after=scenario.steady_after)
-            if plots:
-                made = plot_loop(columns, out_dir, k_p=k_p, k_d=k_d, dead_band=k_db, w_lim=w_lim, title=title)
-        else:
-            summary["metrics"] = summarize_generic(columns)
-            if plots:
-                made = plot_generic(columns, out_dir, title=title, units=result.units)
+        summary["metrics"] = figures.result()
+        if plot_data is not None:
+            made = (plot_loop(plot_data, out_dir, k_p=k_p, k_d=k_d, dead_band=k_db, w_lim=w_lim, title=title) if loop
+                    else plot_generic(plot_data, out_dir, title=title, units=result.units))
     else:
+        figures.close()
         summary["status"] = "failed"
         summary["error"] = str(error)
         summary["error_component"] = getattr(error, "component", None)
         summary["error_variable"] = getattr(error, "variable", None)
         summary["error_time_s"] = getattr(error, "time", None)
-    summary["results_csv"] = str(csv_path)
+    summary["results_csv"] = results_csv
     summary["plots"] = [p.name for p in made]
     (out_dir / "summary.json").write_text(json.dumps(json_ready(summary), indent=2) + "\n")
     return RunOutcome(result, summary, out_dir, made, error, wall)

@@ -1,8 +1,8 @@
 """Compare runs: the largest differences per signal, and overlays of chosen signals.
 
-A run is a results folder of ours (``results.csv``), a results CSV file (ours or one
-written by ``cosim-libcosim``: ``time`` first, ``component.variable`` headers), all read
-the same way. Runs are compared on the first run's time grid: a signal of another run is
+A run is a results folder of ours (``results.csv`` or ``results.parquet``), a results
+CSV file (ours or one written by ``cosim-libcosim``: ``time`` first, ``component.variable``
+headers) or a results Parquet file, all read the same way. Runs are compared on the first run's time grid: a signal of another run is
 taken at the same time stamps (to 1e-9 s); where another run's grid differs, its values
 are linearly interpolated and the table says so.
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from fmus.errors import AirbearingError
 
-from .results import read_csv
+from .results import ResultsFileError, find_results, read_results
 
 __all__ = ["Run", "load_run", "Difference", "compare_runs", "DEFAULT_GROUPS", "plot_overlays", "CompareError"]
 
@@ -49,13 +49,16 @@ class Run:
 
 
 def load_run(path: Path | str, label: Optional[str] = None) -> Run:
-    """A results folder (``results.csv`` inside) or a results CSV file."""
+    """A results folder (``results.csv`` or ``results.parquet`` inside) or a results CSV or Parquet file."""
     path = Path(path)
-    csv = path / "results.csv" if path.is_dir() else path
+    csv = (find_results(path) or path / "results.csv") if path.is_dir() else path
     if not csv.is_file():
-        raise CompareError(f"{path} is neither a results folder (with results.csv) nor a results CSV file")
+        raise CompareError(f"{path} is neither a results folder (with results.csv or results.parquet) nor a "
+                           "results file")
     try:
-        columns = read_csv(csv)
+        columns = read_results(csv)
+    except ResultsFileError as exc:
+        raise CompareError(str(exc)) from None
     except (ValueError, OSError, UnicodeDecodeError) as exc:
         raise CompareError(f"{csv} is not a results CSV (time first, component.variable headers): {exc}") from None
     if "time" not in columns or len(columns["time"]) == 0:

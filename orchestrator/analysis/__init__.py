@@ -29,6 +29,7 @@ from .linear import (SteadyStateKalman, axis_plant, closed_loop_poles_3axis, gyr
                      linearize_plant, loop_margins, loop_transfer, rigid_body_system,
                      steady_state_kalman)
 from .phase_plane import axis_command, phase_plane_system, plot_phase_plane, switching_line_rate
+from ..results import find_results
 from .results import (ANGLES, AXES, AnalysisInputError, LoopParameters, MissingColumnsError,
                       ResultsNotFoundError, loop_parameters_from_summary, read_results_csv,
                       read_summary, require_columns)
@@ -347,8 +348,8 @@ def _summary_for(csv_path: Path) -> Optional[dict]:
     summary = read_summary(csv_path.parent)
     if summary is None:
         return None
-    named = summary.get("results_csv")
-    if csv_path.name == "results.csv" or (named and Path(named).name == csv_path.name):
+    named = summary.get("results_file") or summary.get("results_csv")
+    if csv_path.name in ("results.csv", "results.parquet") or (named and Path(named).name == csv_path.name):
         return summary
     return None
 
@@ -435,13 +436,14 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
         if not results_dir.exists():
             raise ResultsNotFoundError(f"no results folder {results_dir}" if not results_dir.suffix
                                        else f"no results file {results_dir}")
-        csv_path = results_dir / "results.csv" if results_dir.is_dir() else results_dir
+        csv_path = ((find_results(results_dir) or results_dir / "results.csv") if results_dir.is_dir()
+                    else results_dir)
         results = read_results_csv(csv_path)
         require_columns(results, REQUIRED_COLUMNS, path=csv_path, purpose="the phase plane and the limit cycle")
         summary = _summary_for(csv_path)
         params = loop_parameters_from_summary(summary, params)
         source = {"kind": "results", "path": str(csv_path), "summary_json": summary is not None}
-        run_name = str((summary or {}).get("scenario") or (csv_path.parent.name if csv_path.name == "results.csv"
+        run_name = str((summary or {}).get("scenario") or (csv_path.parent.name if csv_path.stem == "results"
                                                            else csv_path.stem))
     params = params.with_overrides(k_p=k_p, k_d=k_d, k_db=k_db, T_q=T_q, J=J)
     out_dir.mkdir(parents=True, exist_ok=True)

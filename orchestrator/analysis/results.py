@@ -173,12 +173,12 @@ def _as_tensor(J: Any) -> tuple:
 
 
 def read_results_csv(path: Path | str) -> dict[str, np.ndarray]:
-    """Read ``results.csv`` into ``{column: float array}``.
+    """Read ``results.csv`` (or ``results.parquet``) into ``{column: float array}``.
 
     Parameters
     ----------
     path : Path or str
-        The CSV file, or a folder holding ``results.csv``.
+        The CSV or Parquet file, or a results folder holding one.
 
     Returns
     -------
@@ -192,11 +192,21 @@ def read_results_csv(path: Path | str) -> dict[str, np.ndarray]:
     AnalysisInputError
         If the file is empty or its first column is not ``time``.
     """
+    from ..results import ResultsFileError, find_results, read_parquet
+
     path = Path(path)
     if path.is_dir():
-        path = path / "results.csv"
+        path = find_results(path) or path / "results.csv"
     if not path.is_file():
         raise ResultsNotFoundError(f"no results file {path} (a run writes results.csv into its results folder)")
+    if path.suffix == ".parquet":
+        try:
+            columns = read_parquet(path)
+        except ResultsFileError as exc:
+            raise AnalysisInputError(str(exc)) from None
+        if not columns or next(iter(columns)) != "time":
+            raise AnalysisInputError(f"{path}: the first column must be 'time', got {list(columns)[:1]}")
+        return {name: (v if v.dtype != object else np.full(len(v), np.nan)) for name, v in columns.items()}
     with path.open(newline="") as handle:
         reader = csv.reader(handle)
         try:

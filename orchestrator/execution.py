@@ -255,7 +255,7 @@ class _Recorder:
                        if csv_path is not None else None)
         self.sinks = list(sinks)
         self.keep_rows = keep_rows
-        self.streaming = self.writer is not None or bool(self.sinks)
+        self.streaming = self.writer is not None or bool(self.sinks) or not keep_rows
         self._plans = self._make_plans(numeric)
         self._strings = [(values, index) for _, values, index in strings]
         self._lock = threading.Lock()  # a watchdog may flush while the loop hangs in a step

@@ -39,6 +39,19 @@ def _zip(path: Path, members: dict) -> Path:
     return path
 
 
+def _unclosed_parquet(folder: Path) -> Path:
+    """A results folder whose results.parquet lost its footer (its run was killed before closing it)."""
+    from orchestrator.results import ParquetWriter
+
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "results.parquet"
+    with ParquetWriter(path, ["time", "x.y"]) as writer:
+        writer.write_rows([[0.0, 1.0], [0.05, 2.0]])
+    data = path.read_bytes()
+    path.write_bytes(data[:-12])  # the footer's length and magic gone, as after SIGKILL
+    return path
+
+
 # (id, argv with {tmp} and {fmus} placeholders, setup(tmp) or None, exit status, regex of the message)
 CASES = [
     # -- scenario files ------------------------------------------------------------------------------
@@ -112,6 +125,8 @@ CASES = [
     ("cli-record-every-zero", ["simulate", "--record-every", "0", "--fmu-dir", "{fmus}"], None, 1,
      r"record_every = 0 must be a whole number >= 1"),
     ("cli-unknown-option", ["simulate", "--stoptime", "3"], None, 2, r"unrecognized arguments|ambiguous option"),
+    ("cli-format-unknown", ["simulate", "--format", "xlsx"], None, 2, r"argument --format: invalid choice: 'xlsx'"),
+    ("cli-format-empty", ["simulate", "--format", ""], None, 2, r"argument --format: invalid choice: ''"),
     ("cli-no-subcommand", [], None, 2, r"required: command|the following arguments are required"),
     ("cli-step-timeout-negative", ["simulate", "--step-timeout", "-1", "--fmu-dir", "{fmus}"], None, 1,
      r"--step-timeout -1.0 must be a positive number"),
@@ -186,6 +201,12 @@ CASES = [
      1, r"has no time column|is not a results CSV"),
     ("compare-unknown-signal", ["compare", "{tmp}/a", "{tmp}/a", "--signal", "x.z"],
      lambda t: _write(t / "a" / "results.csv", "time,x.y\n0.0,1.0\n"), 1, r"signal\(s\) x.z are not in every run"),
+    ("compare-garbage-parquet", ["compare", "{tmp}/a", "{tmp}/b.parquet"],
+     lambda t: (_write(t / "a" / "results.csv", "time,x.y\n0.0,1.0\n"), _write(t / "b.parquet", "garbage")), 1,
+     r"b.parquet cannot be read as Parquet .*--format csv"),
+    ("compare-unclosed-parquet", ["compare", "{tmp}/a", "{tmp}/b"],
+     lambda t: (_write(t / "a" / "results.csv", "time,x.y\n0.0,1.0\n"), _unclosed_parquet(t / "b")), 1,
+     r"results.parquet cannot be read as Parquet .*killed outright"),
     # -- regression cases and baselines ------------------------------------------------------------------
     ("regress-missing", ["regress", "{tmp}/regress_x.toml"], None, 1, r"does not exist|no case file"),
     ("regress-bad-case-key", ["regress", "{tmp}/regress_x.toml"],
@@ -212,6 +233,8 @@ CASES = [
     ("bench-garbage", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o"], lambda t: _write(t / "rec.csv", "garbage\n1,2\n"),
      1, r"rec.csv"),
     ("analyse-missing", ["analyse", "{tmp}/nothing"], None, 1, r"nothing"),
+    ("analyse-garbage-parquet", ["analyse", "{tmp}/r.parquet", "--no-probe", "--out", "{tmp}/o"],
+     lambda t: _write(t / "r.parquet", "PAR1garbage"), 1, r"r.parquet cannot be read as Parquet"),
 ]
 
 

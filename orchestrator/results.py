@@ -118,7 +118,7 @@ class ParquetWriter:
         How many of the last columns hold strings.
     """
 
-    ROW_GROUP = 16384
+    ROW_GROUP = 8192
 
     def __init__(self, path: Union[str, Path], columns: Sequence[str], n_text: int = 0) -> None:
         import pyarrow as pa

@@ -187,7 +187,7 @@ def cmd_simulate(args) -> int:
         try:
             outcome = run_scenario(scenario, out, fmu_dir=args.fmu_dir, progress=progress, plots=not args.no_plots,
                                    isolate=args.isolate, step_timeout=args.step_timeout, on_hang=hung,
-                                   results_format=args.format, keep_rows=False)
+                                   results_format=args.format, keep_rows=False, writer_process=True)
         except KeyboardInterrupt as exc:
             print(f"airbearing: {exc or 'interrupted'}; the rows done so far are in {results}, the summary "
                   f"in {out / 'summary.json'}", file=sys.stderr)

@@ -240,7 +240,8 @@ class _Recorder:
     CHUNK = 4096
 
     def __init__(self, t0: float, h: float, numeric: list, strings: list,
-                 csv_path: Optional[Path], flush_every: int, sinks: Sequence = (), keep_rows: bool = True) -> None:
+                 csv_path: Optional[Path], flush_every: int, sinks: Sequence = (), keep_rows: bool = True,
+                 writer_process: bool = False) -> None:
         self.t0, self.h = t0, h
         self.numeric_columns = ["time"] + [name for name, *_ in numeric]
         self.string_columns = [name for name, *_ in strings]
@@ -251,8 +252,8 @@ class _Recorder:
         self.rows_done = 0
         self.rows_flushed = 0
         self.flush_every = flush_every
-        self.writer = (open_writer(csv_path, self.numeric_columns + self.string_columns, len(self.string_columns))
-                       if csv_path is not None else None)
+        self.writer = (open_writer(csv_path, self.numeric_columns + self.string_columns, len(self.string_columns),
+                                   writer_process) if csv_path is not None else None)
         self.sinks = list(sinks)
         self.keep_rows = keep_rows
         self.streaming = self.writer is not None or bool(self.sinks) or not keep_rows
@@ -426,12 +427,13 @@ class _Run:
 
     def __init__(self, system: System, options: SimulationOptions, outputs: list[str],
                  csv_path: Optional[Path], pool: Optional[InstancePool],
-                 on_hang: Optional[HangHandler] = None, sinks: Sequence = (), keep_rows: bool = True) -> None:
+                 on_hang: Optional[HangHandler] = None, sinks: Sequence = (), keep_rows: bool = True,
+                 writer_process: bool = False) -> None:
         self.system = system
         self.options = options
         self.outputs = outputs
         self.csv_path = csv_path
-        self.sinks, self.keep_rows = list(sinks), keep_rows
+        self.sinks, self.keep_rows, self.writer_process = list(sinks), keep_rows, writer_process
         self.pool = pool
         self.on_hang = on_hang
         self.slaves: dict[str, Slave] = {}
@@ -505,7 +507,7 @@ class _Run:
         opts = self.options
         t0, h, n_steps = opts.start_time, opts.step, opts.n_steps
         recorder = _Recorder(t0, h, self.numeric, self.strings, self.csv_path, opts.flush_every, self.sinks,
-                             self.keep_rows)
+                             self.keep_rows, self.writer_process)
         self.recorder = recorder
         self.terminated_by, self.end_time, self.final = None, t0, {}
         close_errors = []
@@ -619,7 +621,7 @@ class _Run:
 def simulate(system: System, options: SimulationOptions, outputs: Optional[Iterable[str]] = None,
              observer: Optional[Observer] = None, csv_path: Optional[PathLike] = None,
              pool: Optional[InstancePool] = None, on_hang: Optional[HangHandler] = None,
-             sinks: Sequence = (), keep_rows: bool = True) -> SimulationResult:
+             sinks: Sequence = (), keep_rows: bool = True, writer_process: bool = False) -> SimulationResult:
     """Run a system at a fixed communication step.
 
     Parameters
@@ -655,6 +657,10 @@ def simulate(system: System, options: SimulationOptions, outputs: Optional[Itera
         Keep the rows in memory for the result's ``data``. False: the rows are only written
         and given to the sinks, memory does not grow with the run, and ``data`` is empty
         (``rows`` still counts them).
+    writer_process : bool
+        Format the CSV text in a process of its own (:class:`~orchestrator.results.CsvWriter`
+        with ``process=True``): the same file, the ``repr`` of every value off the
+        simulation's own core. Ignored for Parquet and for systems with String outputs.
 
     Returns
     -------
@@ -676,6 +682,6 @@ def simulate(system: System, options: SimulationOptions, outputs: Optional[Itera
         raise CosimError("the system has no components")
     names = system.expand_outputs(outputs)
     run = _Run(system, options, names, Path(csv_path) if csv_path is not None else None, pool, on_hang, sinks,
-               keep_rows)
+               keep_rows, writer_process)
     run.plan()
     return run.run(observer)

@@ -304,7 +304,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
                  progress: Optional[Callable[[int, int, float], None]] = None, plots: bool = True,
                  isolate: Union[str, Sequence[str], None] = None, step_timeout: Optional[float] = None,
                  on_hang: Optional[Callable[[CosimError], None]] = None, results_format: str = "csv",
-                 keep_rows: bool = True) -> RunOutcome:
+                 keep_rows: bool = True, writer_process: bool = False) -> RunOutcome:
     """Run a scenario and write ``results.csv`` (or ``.parquet``), ``summary.json`` and plots into ``out_dir``.
 
     The summary's figures and the plots are computed from the rows as the run goes
@@ -336,6 +336,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
         format's file left by an earlier run in ``out_dir`` is removed.
     keep_rows : bool
         Keep the rows in ``outcome.result.data`` (False: they are only in the results file).
+    writer_process : bool
+        Format the CSV in a process of its own (:func:`~orchestrator.execution.simulate`).
 
     Returns
     -------
@@ -352,7 +354,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
         resolved = resolve_system(scenario, fmu_dir)
         try:
             return _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_timeout, on_hang,
-                                 results_format, keep_rows)
+                                 results_format, keep_rows, writer_process)
         finally:
             resolved.cleanup()
 
@@ -397,7 +399,7 @@ class _Renamed:
 
 
 def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_timeout, on_hang,
-                  results_format, keep_rows) -> RunOutcome:
+                  results_format, keep_rows, writer_process) -> RunOutcome:
     from .isolation import apply_isolation
     from .plots import PlotData, plot_generic, plot_loop
     from .results import RESULT_FORMATS, result_file_name
@@ -475,7 +477,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     error = None
     try:
         result = simulate(system, options, outputs=outputs, observer=progress, csv_path=csv_path, on_hang=hung,
-                          sinks=sinks, keep_rows=keep_rows)
+                          sinks=sinks, keep_rows=keep_rows, writer_process=writer_process)
     except CosimError as exc:
         error = exc
     except KeyboardInterrupt as exc:  # Ctrl-C or a stop request: the rows so far are on disk; say so

@@ -53,16 +53,27 @@ class CsvWriter:
         File to write (replaced if it exists; parent folders are created).
     columns : sequence of str
         Header, ``time`` first.
+    process : bool
+        Format the text in a process of its own (:mod:`orchestrator.csv_process`): the
+        rows go to it as raw floats, and the ``repr`` of every value (most of a CSV
+        writer's time) runs beside the simulation instead of in it. The file is the same,
+        byte for byte. Rows given are written even if this process dies (the formatter
+        finishes its whole frames); :meth:`close` waits for them. Only for numeric rows
+        (a call with ``texts`` formats them here).
     """
 
-    def __init__(self, path: Union[str, Path], columns: Sequence[str]) -> None:
+    def __init__(self, path: Union[str, Path], columns: Sequence[str], process: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
         self.rows_written = 0
+        self._process = None
         self._file = open(self.path, "w", newline="\n", encoding="utf-8")
         self._file.write(",".join(self.columns) + "\n")
         self.flush()
+        if process:
+            self._file.close()
+            self._process = _start_formatter(self.path, len(self.columns))
 
     def write_rows(self, rows: np.ndarray, texts: Optional[Sequence[Sequence[str]]] = None) -> None:
         """Append rows (a 2-D array of the numeric columns) and flush them to disk.
@@ -72,6 +83,18 @@ class CsvWriter:
         """
         if len(rows) == 0:
             return
+        if self._process is not None and texts is None:
+            block = np.ascontiguousarray(rows, dtype="<f8")
+            try:
+                self._process.stdin.write(len(block).to_bytes(4, "little") + block.tobytes())
+                self._process.stdin.flush()
+            except (BrokenPipeError, OSError):
+                raise self._failed() from None
+            self.rows_written += len(rows)
+            return
+        if self._process is not None:
+            raise ResultsFileError(f"{self.path}: String columns are written by an in-process CsvWriter "
+                                   "(process=False)")
         numeric = np.asarray(rows, dtype=float).tolist()
         if texts is None:
             # the list's repr formats every float with repr in C: the rows, without the brackets
@@ -84,12 +107,33 @@ class CsvWriter:
         self.rows_written += len(rows)
         self.flush()
 
+    def _failed(self) -> "ResultsFileError":
+        self._process.wait()
+        message = self._process.stderr.read().decode(errors="replace").strip().splitlines()
+        self._process.stderr.close()
+        return ResultsFileError(message[-1] if message else f"writing {self.path}: the CSV formatter process "
+                                f"ended with status {self._process.returncode}")
+
     def flush(self) -> None:
         """Push what was written to the operating system (survives the process failing)."""
+        if self._process is not None:
+            return  # the formatter flushes every frame
         self._file.flush()
         os.fsync(self._file.fileno()) if os.environ.get("COSIM_FSYNC") else None
 
     def close(self) -> None:
+        """Write what is left and close the file (wait for the formatter process)."""
+        if self._process is not None:
+            process, self._process = self._process, None
+            try:
+                process.stdin.close()
+            except OSError:
+                pass
+            if process.wait() != 0:
+                self._process = process
+                raise self._failed()
+            process.stderr.close()
+            return
         if not self._file.closed:
             self.flush()
             self._file.close()
@@ -99,6 +143,23 @@ class CsvWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _start_formatter(path: Path, width: int):
+    """The formatter process, appending to ``path`` (header written), in a session of its own."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).with_name("csv_process.py")
+    process = subprocess.Popen([sys.executable, "-I", str(script), str(path), str(width)], stdin=subprocess.PIPE,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        import fcntl
+
+        fcntl.fcntl(process.stdin.fileno(), 1031, 1 << 20)  # F_SETPIPE_SZ: room for several frames
+    except (ImportError, OSError):
+        pass
+    return process
 
 
 class ParquetWriter:
@@ -173,11 +234,12 @@ class ParquetWriter:
         self.close()
 
 
-def open_writer(path: Union[str, Path], columns: Sequence[str], n_text: int = 0):
-    """A :class:`ParquetWriter` for a ``.parquet`` path, else a :class:`CsvWriter`."""
+def open_writer(path: Union[str, Path], columns: Sequence[str], n_text: int = 0, process: bool = False):
+    """A :class:`ParquetWriter` for a ``.parquet`` path, else a :class:`CsvWriter` (formatting in a
+    process of its own if ``process`` and there are no String columns)."""
     if Path(path).suffix == ".parquet":
         return ParquetWriter(path, columns, n_text)
-    return CsvWriter(path, columns)
+    return CsvWriter(path, columns, process=process and n_text == 0)
 
 
 def _quote(value: str) -> str:

@@ -5,12 +5,14 @@
     python benchmarks/bench_results.py --memory     # + the peak memory of a 10-hour simulated run
 
 The parts are timed on the rows of a 600 s chapter-6 run (12 001 rows, fed in the
-recorder's 200-row chunks): the CSV writer (``repr``-exact text), the Parquet writer, the
+recorder's 200-row chunks): the CSV writer (``repr``-exact text) in the simulation's process and,
+as the command line runs it, with the text formatted in a process of its own (the cost left
+in the simulation's process, with the loop's 20 ms between two flushes), the Parquet writer, the
 streamed summary (:class:`~orchestrator.summary.LoopSummary`), the plot decimation
 (:class:`~orchestrator.plots.PlotData`) and the drawing of the eight plots. The end-to-end
 figure is the marginal speed 540 s / (t(600 s) - t(60 s)) of ``airbearing simulate`` (best
 of two), as ``benchmarks/bench_runtime.py --simulate`` prints it; the writer's share is its
-time per row over the marginal wall time per row. The memory figure is the peak resident
+time per row (in the simulation's process) over the marginal wall time per row. The memory figure is the peak resident
 set (``wait4``'s ``ru_maxrss``) of ``airbearing simulate --stop-time 36000`` (720 000 steps at
 0.05 s) against a 600 s run, for each results format. Nothing here is part of the tests.
 """
@@ -59,14 +61,17 @@ def part_costs(tmp: Path) -> dict[str, float]:
     chunks = [(rows[i:i + 200], {c: rows[i:i + 200, j] for j, c in enumerate(names)}) for i in range(0, n, 200)]
     out = {}
     for label, make in (("CSV writer", lambda: CsvWriter(tmp / "w.csv", names)),
+                        ("CSV, formatter process", lambda: CsvWriter(tmp / "p.csv", names, process=True)),
                         ("Parquet writer", lambda: ParquetWriter(tmp / "w.parquet", names))):
         best = math.inf
         for _ in range(3):
+            writer = make()
             start = time.perf_counter()
-            with make() as writer:
-                for block, _ in chunks:
-                    writer.write_rows(block)
-            best = min(best, time.perf_counter() - start)
+            for block, _ in chunks:
+                writer.write_rows(block)
+                time.sleep(0.02)  # the loop's time between two flushes (the formatter keeps up, given a core)
+            best = min(best, time.perf_counter() - start - 0.02 * len(chunks))
+            writer.close()
         out[label] = best / n * 1e6
     for label, make in (("streamed summary", lambda: LoopSummary(math.radians(0.5))),
                         ("plot decimation", lambda: PlotData(0.0, 600.0))):
@@ -125,15 +130,16 @@ def main(argv=None) -> int:
         parts = part_costs(tmp)
         print(f"# cost per row of writing, summarising and plotting ({parts['rows']} rows of a 600 s run, "
               "200-row chunks, best of 3)")
-        for key in ("CSV writer", "Parquet writer", "streamed summary", "plot decimation"):
-            print(f"{key:<20}{parts[key]:8.2f} us/row")
+        for key in ("CSV writer", "CSV, formatter process", "Parquet writer", "streamed summary",
+                    "plot decimation"):
+            print(f"{key:<24}{parts[key]:8.2f} us/row")
         print(f"drawing the 8 plots  {parts['drawing the plots (per run, s)']:.2f} s a run, whatever its length")
         if args.simulate:
             sim = simulate_figures(tmp)
             print("# `airbearing simulate` end to end (results, summary, plots), best of 2")
             for (fmt, plots), (t60, t600) in sim.items():
                 per_row = (t600 - t60) / 10800 * 1e6
-                writer = parts["CSV writer" if fmt == "csv" else "Parquet writer"]
+                writer = parts["CSV, formatter process" if fmt == "csv" else "Parquet writer"]
                 print(f"{fmt:<8}{'with' if plots else 'without'} plots: 60 s in {t60:.2f} s, 600 s in {t600:.2f} s; "
                       f"marginal 540 s / (t600 - t60) = {540.0 / (t600 - t60):.0f} x real time (goal >= 600 x); "
                       f"writer {writer:.1f} of {per_row:.1f} us a row ({writer / per_row:.0%})")

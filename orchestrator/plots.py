@@ -11,8 +11,8 @@ them).
 8 in and 110 dpi); in each bin every plotted signal keeps its first and last sample and
 the samples where it is smallest and largest (the "M4" reduction), in time order, so a
 line drawn through them covers, pixel column by pixel column, the same range as the
-line through every sample. A bin with at most four samples keeps them all: runs of up to
-``4 * BINS`` rows are drawn from every sample. The phase plane keeps, per bin and axis,
+line through every sample. A bin with at most four samples keeps them all: a run of up to
+``3 * BINS`` rows at a fixed step is drawn from every sample. The phase plane keeps, per bin and axis,
 the samples where the error or the rate is smallest or largest, with the first and
 last: a subsequence of the trajectory. The results file keeps every row.
 """
@@ -109,7 +109,7 @@ class PlotData:
         Bins of the time span (default :attr:`BINS`).
     """
 
-    BINS = 2000
+    BINS = 1000
 
     def __init__(self, t_start: float, t_end: float, loop: bool = True, reference=(0.0, 0.0, 0.0),
                  bins: Optional[int] = None) -> None:

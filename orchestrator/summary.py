@@ -57,12 +57,9 @@ def settling_time(time: np.ndarray, error: np.ndarray, band: float) -> Optional[
     err = np.abs(np.asarray(error, dtype=float))
     if err.ndim == 1:
         err = err[:, None]
-    inside = np.all(err <= band, axis=1)
-    if not inside[-1]:
-        return None
-    outside = np.flatnonzero(~inside)
-    first = 0 if outside.size == 0 else outside[-1] + 1
-    return float(time[first])
+    settling = _Settling()
+    settling.add(np.asarray(time, dtype=float), np.all(err <= band, axis=1))
+    return settling.value()
 
 
 def residual_statistics(time: np.ndarray, residual: np.ndarray, after: float) -> dict[str, list[float]]:
@@ -75,14 +72,12 @@ def residual_statistics(time: np.ndarray, residual: np.ndarray, after: float) ->
     """
     sel = np.asarray(time) >= after
     r = np.asarray(residual, dtype=float)[sel]
-    r = r[np.all(np.isfinite(r), axis=1)]
-    if r.shape[0] < 2:
-        return {"mean_deg": [math.nan] * r.shape[1], "sigma_deg": [math.nan] * r.shape[1], "samples": int(r.shape[0])}
-    return {
-        "mean_deg": (r.mean(axis=0) * _DEG).tolist(),
-        "sigma_deg": (r.std(axis=0, ddof=1) * _DEG).tolist(),
-        "samples": int(r.shape[0]),
-    }
+    moments = _Moments(r.shape[1])
+    moments.add(r[np.all(np.isfinite(r), axis=1)])
+    try:
+        return moments.figures()
+    finally:
+        moments.close()
 
 
 def valve_firings(command: np.ndarray) -> list[int]:
@@ -100,10 +95,9 @@ def valve_firings(command: np.ndarray) -> list[int]:
         Valve commands in [-1, 1], one row per communication step.
     """
     u = np.asarray(command, dtype=float)
-    sign = np.sign(u)
-    prev = np.vstack([np.zeros((1, u.shape[1])), u[:-1]])
-    still_open = (np.sign(prev) == sign) & (np.abs(prev) >= 1.0)
-    return [int(n) for n in np.sum((sign != 0) & ~still_open, axis=0)]
+    firings = _Firings(u.shape[1])
+    firings.add(u)
+    return firings.value()
 
 
 def pointing_metrics(time: np.ndarray, error: np.ndarray, band: float) -> dict:
@@ -254,6 +248,14 @@ class _Moments:
             x = block - mean
             squares.add(np.multiply(x, x))
         return np.sqrt(squares.total / max(self.count - 1, 0))
+
+    def figures(self) -> dict:
+        """``mean_deg``, ``sigma_deg`` (per column, NaN with fewer than two rows) and ``samples``."""
+        if self.count < 2:
+            return {"mean_deg": [math.nan] * self.spill.width, "sigma_deg": [math.nan] * self.spill.width,
+                    "samples": int(self.count)}
+        return {"mean_deg": (self.mean() * _DEG).tolist(), "sigma_deg": (self.std() * _DEG).tolist(),
+                "samples": int(self.count)}
 
     def close(self) -> None:
         self.spill.close()
@@ -460,13 +462,7 @@ class LoopSummary:
                 "rms_after_deg": (np.sqrt(self.sq_after.total / n_after) * _DEG).tolist() if n_after else None,
             }
         if h["residual"] and self.n_steady > 1:  # no window, no figures (not NaN)
-            m = self.res_after
-            if m.count < 2:
-                out["residuals_after"] = {"mean_deg": [math.nan] * 3, "sigma_deg": [math.nan] * 3,
-                                          "samples": int(m.count)}
-            else:
-                out["residuals_after"] = {"mean_deg": (m.mean() * _DEG).tolist(),
-                                          "sigma_deg": (m.std() * _DEG).tolist(), "samples": int(m.count)}
+            out["residuals_after"] = self.res_after.figures()
         if h["sigma"]:
             out["final_sigma_deg"] = (self.last["sigma"] * _DEG).tolist()
             out["final_variance_rad2"] = (self.last["sigma"] ** 2).tolist()

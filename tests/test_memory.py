@@ -255,3 +255,35 @@ def test_a_run_four_times_longer_peaks_within_a_few_mib(fmt, short, plant_only_s
         summary = json.loads((out / "summary.json").read_text())
         assert summary["rows"] == round(stop / 0.05) + 1 and summary["plots"] == ["outputs_plant.png"]
     assert peaks[4 * short] - peaks[short] < 4.0, peaks
+
+
+def test_simulate_without_keeping_rows_gives_them_to_the_file_and_the_sinks(tmp_path):
+    """keep_rows=False: no rows in memory, every row in the file and, in order, to each sink."""
+    from orchestrator.master import SimulationOptions, System, simulate
+
+    class Collect:
+        def __init__(self) -> None:
+            self.chunks: list = []
+
+        def add(self, columns) -> None:
+            self.chunks.append({k: np.array(v) for k, v in columns.items()})
+
+    n = 10_000
+    t = np.arange(n) * 0.1
+    system = System()
+    system.add_table("sig", t, {"a": np.sin(t), "b": np.cos(t) * 1e-7})
+    sink = Collect()
+    for fmt, process in (("csv", False), ("csv", True), ("parquet", False)):
+        path = tmp_path / f"r{process}.{fmt}"
+        sink.chunks.clear()
+        result = simulate(system, SimulationOptions(stop_time=999.9, step=0.1), csv_path=path, sinks=[sink],
+                          keep_rows=False, writer_process=process)
+        assert len(result.data) == 0 and result.rows == n
+        assert max(len(c["time"]) for c in sink.chunks) == 200  # options.flush_every
+        streamed = {k: np.concatenate([c[k] for c in sink.chunks]) for k in sink.chunks[0]}
+        back = read_results(path)
+        assert list(back) == ["time", "sig.a", "sig.b"]
+        for k in back:
+            assert np.array_equal(back[k], streamed[k])
+        np.testing.assert_array_equal(back["sig.a"], np.sin(t))
+    assert (tmp_path / "rTrue.csv").read_bytes() == (tmp_path / "rFalse.csv").read_bytes()

@@ -67,20 +67,26 @@ class _M4:
         self._buf_t, self._buf_y = t[done:], y[done:]
 
     def _reduce(self, t: np.ndarray, y: np.ndarray, b: np.ndarray) -> None:
-        edges = np.concatenate([[0], np.flatnonzero(np.diff(b)) + 1, [t.size]])
+        """Reduce whole bins (consecutive rows of equal ``b``), all at once."""
         q, g, k = self.q, self.g, self.k
-        groups = np.arange(q)[:, None]
-        for s, e in zip(edges[:-1], edges[1:]):
-            n = e - s
-            if n <= k:
-                idx = np.broadcast_to(np.minimum(np.arange(k), n - 1), (q, k))
-            else:
-                block = y[s:e]
-                idx = np.sort(np.concatenate([np.zeros((q, 1), dtype=np.intp), np.full((q, 1), n - 1),
-                                              np.argmin(block, axis=0).reshape(q, g),
-                                              np.argmax(block, axis=0).reshape(q, g)], axis=1), axis=1)
-            self._times.append(t[s + idx])
-            self._values.append(y[s:e].reshape(n, q, g)[idx, groups, :])
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(b)) + 1])
+        counts = np.diff(np.append(starts, t.size))
+        seg = np.repeat(np.arange(starts.size), counts)
+        local = (np.arange(t.size) - starts[seg])[:, None]  # each row's place in its bin
+
+        def first(mask: np.ndarray) -> np.ndarray:  # per bin and signal, the first place where mask holds
+            place = np.minimum.reduceat(np.where(mask, local, t.size), starts, axis=0)
+            return np.where(place == t.size, 0, place).reshape(starts.size, q, g)  # (a NaN bin: its first)
+
+        lowest = first(y == np.minimum.reduceat(y, starts, axis=0)[seg])
+        highest = first(y == np.maximum.reduceat(y, starts, axis=0)[seg])
+        last = np.broadcast_to((counts - 1)[:, None, None], (starts.size, q, 1))
+        m4 = np.sort(np.concatenate([np.zeros_like(last), last, lowest, highest], axis=2), axis=2)
+        every = np.minimum(np.arange(k)[None, None, :], (counts - 1)[:, None, None])  # a small bin: all its rows
+        rows = starts[:, None, None] + np.where((counts <= k)[:, None, None], every, m4)  # (bins, q, k)
+        self._times.append(t[rows].transpose(1, 0, 2).reshape(q, -1))
+        values = y.reshape(t.size, q, g)[rows, np.arange(q)[None, :, None], :]
+        self._values.append(values.transpose(1, 0, 2, 3).reshape(q, -1, g))
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         """Times ``(q, K)`` and values ``(q, K, g)`` kept, in time order."""

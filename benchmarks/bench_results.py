@@ -34,12 +34,13 @@ EXE = Path(sys.executable).parent / "airbearing"
 
 def _run(args: list) -> tuple[float, float]:
     """Wall time (s) and peak resident memory (MiB) of ``airbearing ARGS``."""
-    start = time.perf_counter()
-    proc = subprocess.Popen([str(EXE), *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - start
-    err = proc.stderr.read().decode()
-    proc.stderr.close()
+    with tempfile.TemporaryFile() as log:  # not a pipe: the progress bar would fill it and block the run
+        start = time.perf_counter()
+        proc = subprocess.Popen([str(EXE), *map(str, args)], stdout=subprocess.DEVNULL, stderr=log)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        log.seek(0)
+        err = log.read().decode(errors="replace")
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"bench_results: airbearing {' '.join(map(str, args))} failed: {err[-1500:]}")
     return wall, usage.ru_maxrss / 1024.0

@@ -184,13 +184,14 @@ def test_parquet_writer_round_trip_and_pandas(tmp_path):
 # -- through the command line ------------------------------------------------------------------------
 
 def _peak_mib(args: list, cwd: Path) -> float:
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *map(str, args)], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    err = proc.stderr.read().decode()
-    proc.stdout.close()
-    proc.stderr.close()
-    assert os.waitstatus_to_exitcode(status) == 0, err
+    """Peak resident memory (MiB) of ``airbearing ARGS`` (its output into a file: a pipe not read
+    while it runs would fill with the progress bar and block it)."""
+    log = cwd / "cli.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *map(str, args)], cwd=cwd,
+                                stdout=out, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, log.read_text()[-2000:]
     return usage.ru_maxrss / 1024.0
 
 

@@ -13,7 +13,7 @@ streamed summary (:class:`~orchestrator.summary.LoopSummary`), the plot decimati
 figure is the marginal speed 540 s / (t(600 s) - t(60 s)) of ``airbearing simulate`` (best
 of two), as ``benchmarks/bench_runtime.py --simulate`` prints it; the writer's share is its
 time per row (in the simulation's process) over the marginal wall time per row. The memory figure is the peak resident
-set (``wait4``'s ``ru_maxrss``) of ``airbearing simulate --stop-time 36000`` (720 000 steps at
+set (``ru_maxrss``, from a small process that starts the command) of ``airbearing simulate --stop-time 36000`` (720 000 steps at
 0.05 s) against a 600 s run, for each results format. Nothing here is part of the tests.
 """
 
@@ -32,18 +32,28 @@ import numpy as np
 EXE = Path(sys.executable).parent / "airbearing"
 
 
+#: runs a command and prints its exit status and peak resident memory in KiB. A child's peak counts
+#: the pages of the process it was forked from (Linux carries the high-water mark across exec), so
+#: the command is started from this small process, not from this benchmark's
+_PEAK = ("import resource, subprocess, sys\n"
+         "with open(sys.argv[1], 'wb') as log:\n"
+         "    code = subprocess.run(sys.argv[2:], stdout=log, stderr=subprocess.STDOUT).returncode\n"
+         "print(code, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n")
+
+
 def _run(args: list) -> tuple[float, float]:
     """Wall time (s) and peak resident memory (MiB) of ``airbearing ARGS``."""
-    with tempfile.TemporaryFile() as log:  # not a pipe: the progress bar would fill it and block the run
+    with tempfile.TemporaryDirectory(prefix="bench_results_log_") as folder:
+        log = Path(folder) / "log"  # a file, not a pipe: the progress bar would fill it and block the run
         start = time.perf_counter()
-        proc = subprocess.Popen([str(EXE), *map(str, args)], stdout=subprocess.DEVNULL, stderr=log)
-        _, status, usage = os.wait4(proc.pid, 0)
+        proc = subprocess.run([sys.executable, "-I", "-c", _PEAK, str(log), str(EXE), *map(str, args)],
+                              capture_output=True, text=True)
         wall = time.perf_counter() - start
-        log.seek(0)
-        err = log.read().decode(errors="replace")
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"bench_results: airbearing {' '.join(map(str, args))} failed: {err[-1500:]}")
-    return wall, usage.ru_maxrss / 1024.0
+        code, kib = proc.stdout.split()
+        if code != "0":
+            raise SystemExit(f"bench_results: airbearing {' '.join(map(str, args))} failed: "
+                             f"{log.read_text(errors='replace')[-1500:]}")
+    return wall, int(kib) / 1024.0
 
 
 def part_costs(tmp: Path) -> dict[str, float]:

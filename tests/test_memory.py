@@ -183,16 +183,24 @@ def test_parquet_writer_round_trip_and_pandas(tmp_path):
 
 # -- through the command line ------------------------------------------------------------------------
 
+#: runs a command and prints its peak resident memory in KiB. A child's peak counts the pages of
+#: the process it was forked from (Linux carries the high-water mark across exec), so the
+#: command is started from this small process, not from pytest's
+_PEAK = ("import resource, subprocess, sys\n"
+         "with open(sys.argv[1], 'wb') as log:\n"
+         "    code = subprocess.run(sys.argv[2:], stdout=log, stderr=subprocess.STDOUT).returncode\n"
+         "print(code, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n")
+
+
 def _peak_mib(args: list, cwd: Path) -> float:
     """Peak resident memory (MiB) of ``airbearing ARGS`` (its output into a file: a pipe not read
     while it runs would fill with the progress bar and block it)."""
     log = cwd / "cli.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *map(str, args)], cwd=cwd,
-                                stdout=out, stderr=subprocess.STDOUT)
-        _, status, usage = os.wait4(proc.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0, log.read_text()[-2000:]
-    return usage.ru_maxrss / 1024.0
+    proc = subprocess.run([sys.executable, "-I", "-c", _PEAK, str(log), sys.executable, "-m", "orchestrator.cli",
+                           *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=600)
+    code, kib = proc.stdout.split()
+    assert code == "0", log.read_text()[-2000:]
+    return int(kib) / 1024.0
 
 
 @pytest.mark.integration
@@ -243,11 +251,12 @@ def plant_only_ssp(tmp_path_factory) -> Path:
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("fmt,short", [("csv", 200.0), ("parquet", 450.0)])
+@pytest.mark.parametrize("fmt,short", [("csv", 300.0), ("parquet", 450.0)])
 def test_a_run_four_times_longer_peaks_within_a_few_mib(fmt, short, plant_only_ssp, tmp_path):
     """Recorder, streamed summary, decimated plots and the results file in bounded memory: 4x the rows
-    (4 000 -> 16 000 rows of 32 columns at 0.05 s for CSV; 9 000 -> 36 000 for Parquet, past one row
-    group) may not raise the peak by more than 4 MiB (keeping every row, as before, added about 19 MiB)."""
+    (6 000 -> 24 000 rows of 32 columns at 0.05 s for CSV; 9 000 -> 36 000 for Parquet, past one row
+    group) may not raise the peak by more than 2 MiB (measured: under 0.5 MiB; keeping the rows in the
+    recorder alone adds about 4.6 MiB, and everything in memory, as before, about 28 MiB)."""
     peaks = {}
     for stop in (short, 4 * short):
         out = tmp_path / f"{fmt}{stop:g}"
@@ -255,7 +264,7 @@ def test_a_run_four_times_longer_peaks_within_a_few_mib(fmt, short, plant_only_s
                                 tmp_path)
         summary = json.loads((out / "summary.json").read_text())
         assert summary["rows"] == round(stop / 0.05) + 1 and summary["plots"] == ["outputs_plant.png"]
-    assert peaks[4 * short] - peaks[short] < 4.0, peaks
+    assert peaks[4 * short] - peaks[short] < 2.0, peaks
 
 
 def test_simulate_without_keeping_rows_gives_them_to_the_file_and_the_sinks(tmp_path):

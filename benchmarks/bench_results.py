@@ -20,7 +20,6 @@ set (``ru_maxrss``, from a small process that starts the command) of ``airbearin
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile

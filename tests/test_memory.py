@@ -5,7 +5,7 @@ The summary's figures are computed from chunks of rows as the run goes
 and must equal, bit for bit, the figures numpy gives on the whole arrays; the plots are
 drawn from an M4 decimation (:class:`~orchestrator.plots.PlotData`) that keeps each bin's
 extremes; and a run four times longer must not peak more than a few MiB higher
-(``airbearing simulate`` in a subprocess, its peak resident memory from ``wait4``).
+(``airbearing simulate`` started from a small process that reports its peak resident memory).
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path

@@ -255,7 +255,7 @@ def test_a_run_four_times_longer_peaks_within_a_few_mib(fmt, short, plant_only_s
     """Recorder, streamed summary, decimated plots and the results file in bounded memory: 4x the rows
     (6 000 -> 24 000 rows of 32 columns at 0.05 s for CSV; 9 000 -> 36 000 for Parquet, past one row
     group) may not raise the peak by more than 2 MiB (measured: under 0.5 MiB; keeping the rows in the
-    recorder alone adds about 4.6 MiB, and everything in memory, as before, about 28 MiB)."""
+    recorder alone adds about 5 MiB, and everything in memory, as before, about 28 MiB)."""
     peaks = {}
     for stop in (short, 4 * short):
         out = tmp_path / f"{fmt}{stop:g}"

@@ -95,7 +95,7 @@ def _load(args) -> "Scenario":  # noqa: F821
 def cmd_build(args) -> int:
     from fmus.build import ensure_built
 
-    paths = ensure_built(args.out, force=args.force)
+    paths = ensure_built(_out_folder(args.out) if args.out is not None else None, force=args.force)
     for name, path in paths.items():
         print(f"{name}: {path}")
     return EXIT_OK
@@ -107,8 +107,7 @@ def cmd_validate(args) -> int:
     from .model_description import load_fmu_info
 
     path = Path(args.fmu)
-    if not path.is_file():
-        raise InputError(f"FMU file {path} does not exist")
+    _require_fmu_file(path)
     load_fmu_info(path, component=path.name)  # a file that is no FMU is one line, not fmpy's traceback
     problems = validate_fmu(str(path))
     if problems:
@@ -253,15 +252,33 @@ def _print_summary(s: dict) -> None:
     print(f"wall time {s['wall_time_s']:.2f} s" + (f" ({rtf:.0f} x real time)" if rtf else ""))
 
 
+def _require_fmu_file(path: Path) -> None:
+    if path.is_dir():
+        raise InputError(f"{path} is a folder; give an .fmu file")
+    if not path.is_file():
+        raise InputError(f"FMU file {path} does not exist")
+
+
+def _output_file(path: Path, what: str, example: str) -> Path:
+    """A file to write, its folder made if missing; one line naming the fix when it is a folder
+    or its folder cannot be made (a path under a file, no permission)."""
+    if path.is_dir():
+        raise InputError(f"{what} {path} is a folder; give the file to write, e.g. {path / example}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{what} {path}: cannot make its folder {path.parent} ({exc.strerror}); "
+                         "give a path in a folder you can write") from None
+    return path
+
+
 def cmd_export_ssp(args) -> int:
     from .experiment import build_system
     from .ssp import write_ssp
 
     scenario = _load(args)
     system, options = build_system(scenario, args.fmu_dir)
-    output = Path(args.output)
-    if output.is_dir():
-        raise InputError(f"{output} is a folder; give the .ssp file to write, e.g. {output / (scenario.name + '.ssp')}")
+    output = _output_file(Path(args.output), "the SSP file", scenario.name + ".ssp")
     path = write_ssp(system, output, options, name=scenario.name)
     print(f"wrote {path} ({', '.join(system.components)}; {len(system.connections)} connections)")
     return EXIT_OK
@@ -269,7 +286,7 @@ def cmd_export_ssp(args) -> int:
 
 def cmd_analyse(args) -> int:
     from .analysis import analyse
-    from .analysis.report import headline_lines
+    from .analysis.report import headline_lines, law_lines
 
     source = Path(args.source) if args.source else None
     if source is not None and source.suffix == ".toml":
@@ -297,7 +314,7 @@ def cmd_analyse(args) -> int:
         out = source.parent / f"{source.stem}-analysis"
     report = analyse(source, out, ssp=args.ssp, algorithm=args.algorithm, probe=not args.no_probe,
                      reference=not args.no_reference)
-    for line in headline_lines(report):
+    for line in headline_lines(report) + law_lines(report):
         print(line)
     print(f"wrote {out / 'analysis.json'}, {out / 'analysis.md'} and {len(report.get('figures', []))} plots in {out}")
     return EXIT_OK
@@ -327,14 +344,15 @@ def cmd_docs(args) -> int:
 def cmd_regress(args) -> int:
     from .regress import failure_lines, format_table, junit_xml, regress, select_cases
 
-    if args.junit_xml is not None and args.junit_xml.is_dir():
-        raise InputError(f"--junit-xml {args.junit_xml} is a folder; give the report's file name, e.g. "
-                         f"{args.junit_xml / 'regress.xml'}")
+    if args.junit_xml is not None:
+        _output_file(args.junit_xml, "--junit-xml", "regress.xml")
     cases = select_cases(args.path, baseline_dir=args.baselines)
     reports = regress(cases, update=args.update, fmu_dir=args.fmu_dir, log=lambda line: print(line, file=sys.stderr))
     if args.junit_xml is not None:
-        args.junit_xml.parent.mkdir(parents=True, exist_ok=True)
-        args.junit_xml.write_text(junit_xml(reports))
+        try:
+            args.junit_xml.write_text(junit_xml(reports))
+        except OSError as exc:
+            raise InputError(f"--junit-xml {args.junit_xml}: cannot write the report ({exc.strerror})") from None
     if args.update:
         for rep in reports:
             if rep.error is not None:
@@ -367,10 +385,13 @@ def cmd_campaign(args) -> int:
     from tqdm import tqdm
 
     from .campaign import make_design, parse_vary, run_campaign
+    from .campaign.design import MAX_RUNS
 
     scenario = _load(args)  # the same run options, parsed the same way, as simulate's
-    variations = [parse_vary(s) for s in args.vary or ()]
-    design = make_design(scenario, variations, runs=args.runs, grid=args.grid, campaign_seed=args.campaign_seed)
+    max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
+    variations = [parse_vary(s, max_points=max_runs) for s in args.vary or ()]
+    design = make_design(scenario, variations, runs=args.runs, grid=args.grid, campaign_seed=args.campaign_seed,
+                         max_runs=max_runs)
     out = Path(args.out or f"out/campaign-{scenario.name}")
     trajectories = None
     if args.keep_trajectories is not None:
@@ -444,8 +465,7 @@ def cmd_host_env(args) -> int:
         folder = default_build_dir()
         fmus = [f for f in (folder / f"{s.model_name}.fmu" for s in COMPONENTS.values()) if f.exists()]
     for fmu in fmus:
-        if not fmu.exists():
-            raise UsageError(f"FMU {fmu} does not exist")
+        _require_fmu_file(fmu)
     checks = [check_interpreter(f) for f in fmus] or [check_interpreter(None)]
     if args.json:
         import json
@@ -574,7 +594,11 @@ def cmd_scenario_show(args) -> int:
     print(f"time {report['start_time_s']} .. {report['stop_time_s']} s, step {report['step_s']} s, "
           f"{report['algorithm']}, order {', '.join(report['order']) if report['order'] else '(derived)'}")
     seeds = report["seeds"]
-    print(f"seed {report['seed']}: " + (", ".join(f"{k} = {v}" for k, v in seeds.items()) if seeds else "none given"))
+    if report["seed"] is None:
+        print("seed: none given")
+    else:
+        print(f"seed {report['seed']}: " + (", ".join(f"{k} = {v}" for k, v in seeds.items()) if seeds else
+                                            "every seed parameter has a value of its own (see below)"))
     init = report["estimator_initial"]
     if init:
         print(f"estimator initial attitude: {init['source']} ("
@@ -599,8 +623,7 @@ def cmd_info(args) -> int:
     from .describe import fmu_report
 
     path = Path(args.fmu)
-    if not path.is_file():
-        raise InputError(f"FMU file {path} does not exist")
+    _require_fmu_file(path)
     r = fmu_report(path, validate=not args.no_validate)
     if args.json:
         import json
@@ -798,6 +821,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="'seed' (run i gets seed base+i), NAME=a:b (runs values from a to b), NAME=a:b:n or "
                    "NAME=linspace(a,b,n), NAME=v1,v2,..., NAME=uniform(a,b), NAME=normal(m,s); units like '0.5deg'")
     c.add_argument("--grid", action="store_true", help="combine the grid/list variations as a full factorial")
+    c.add_argument("--max-runs", type=int, default=None, metavar="N",
+                   help="the most runs (and grid points) a campaign holds, checked before it starts "
+                   "(default 100 000: orchestrator.campaign.design.MAX_RUNS)")
     c.add_argument("--campaign-seed", type=int, default=0, help="seed of the random draws (default 0)")
     add_run_options(c)
     c.add_argument("--workers", type=int, default=2, help="local Dask worker processes (0: in this process)")
@@ -872,6 +898,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         print(f"airbearing: error: {message}", file=sys.stderr)
         return EXIT_USAGE if isinstance(exc, UsageError) else EXIT_FAILED
+    except OSError as exc:  # the file system or the network refused: name the file and the reason
+        if args.debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"airbearing: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print("airbearing: interrupted", file=sys.stderr)
         return 130

@@ -296,6 +296,8 @@ def test_cli_analyses_a_results_file_and_a_csv_without_summary(runs, tmp_path, c
     assert main(["analyse", str(csv), "--out", str(tmp_path / "a")]) == 0
     printed = capsys.readouterr().out
     assert "OtSaturatedPD probed through FMI" in printed and "axis x: continuous" in printed
+    # a foreign controller: the generic analysis, and one line saying the law part was skipped and why
+    assert "law: controller has no 'law' parameter:" in printed and "skipped" in printed
     assert (tmp_path / "a" / "analysis.md").is_file()
     # a CSV with no summary (as libcosim writes it) and the system's SSP: Jacobi assumed, and said
     lone = tmp_path / "libcosim.csv"
@@ -305,6 +307,14 @@ def test_cli_analyses_a_results_file_and_a_csv_without_summary(runs, tmp_path, c
     printed = capsys.readouterr().out
     assert "timing: jacobi" in printed
     report = json.loads((tmp_path / "libcosim-analysis" / "analysis.json").read_text())
+    # the built-in law (bang_bang, the FMU's default): its part of the analysis, printed and drawn
+    assert "law bang_bang of BangBangController" in printed and "DF on angle: no intersection" in printed
+    law = report["law"]
+    assert law["law"] == "bang_bang" and law["figure_title"].startswith(f"{report['run']}: law bang_bang")
+    assert (tmp_path / "libcosim-analysis" / "law_phase_plane.png").stat().st_size > 20_000
+    for a in law["axes"].values():
+        pc, mc = a["predicted_cycle"], a["measured_cycle"]
+        assert mc["valid"] and pc["period_bounds_s"][0] <= mc["period_s"] <= pc["period_bounds_s"][1]
     assert any("Jacobi" in n for n in report["notes"])
     assert report["timing"]["controller_delay_steps"] == 1
 

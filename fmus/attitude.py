@@ -172,14 +172,17 @@ def euler123_from_elements(c12: float, c13: float, c22: float, c23: float,
     tuple of 3 float
         ``(phi, theta, psi)`` in rad; ``phi, psi`` in (-pi, pi], ``theta`` in [-pi/2, pi/2].
     """
+    # atan2 returns [-pi, pi]; (-pi, pi] only needs -pi (a -0.0 numerator) turned into pi, which is
+    # what wrap_angle does to it (and nothing to any other value)
     cos_theta = math.hypot(c32, c33)
     theta = math.atan2(c31, cos_theta)
     if cos_theta < 1e-12:
-        return 0.0, theta, wrap_angle(math.atan2(c12, c22))
+        psi = math.atan2(c12, c22)
+        return 0.0, theta, (math.pi if psi == -math.pi else psi)
     phi = math.atan2(-c32, c33)
     cf, sf = math.cos(phi), math.sin(phi)
     psi = math.atan2(c12 * cf + c13 * sf, c22 * cf + c23 * sf)
-    return wrap_angle(phi), theta, wrap_angle(psi)
+    return (math.pi if phi == -math.pi else phi), theta, (math.pi if psi == -math.pi else psi)
 
 
 def dcm_to_euler123(C: np.ndarray) -> np.ndarray:

@@ -387,6 +387,19 @@ def folder_lock(out_dir: Path):
         os.close(fd)
 
 
+class _Extent:
+    """A sink that counts the rows and keeps the last time: how far a run that stopped got."""
+
+    def __init__(self) -> None:
+        self.rows, self.last_time = 0, None
+
+    def add(self, columns) -> None:
+        t = columns["time"]
+        if len(t):
+            self.rows += len(t)
+            self.last_time = float(t[-1])
+
+
 class _Renamed:
     """A sink that hands its sinks the columns under our interface's names (undoing name mappings)."""
 
@@ -463,7 +476,8 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     inverse = {f"{c}.{theirs}": f"{c}.{ours}" for c, m in mappings.items() for ours, theirs in m.items()}
     figures = LoopSummary(k_db, after=scenario.steady_after) if loop else GenericSummary()
     plot_data = PlotData(options.start_time, options.stop_time, loop=loop) if plots else None
-    sinks = [_Renamed(inverse, [figures] + ([plot_data] if plot_data is not None else []))]
+    extent = _Extent()
+    sinks = [extent, _Renamed(inverse, [figures] + ([plot_data] if plot_data is not None else []))]
     start = time.perf_counter()
 
     def hung(exc: CosimError) -> None:
@@ -485,7 +499,8 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     except KeyboardInterrupt as exc:  # Ctrl-C or a stop request: the rows so far are on disk; say so
         figures.close()
         summary.update(status="interrupted", error=str(exc) or "interrupted", results_csv=results_csv,
-                       wall_time_s=time.perf_counter() - start, plots=[])
+                       rows=extent.rows, last_time_s=extent.last_time, wall_time_s=time.perf_counter() - start,
+                       plots=[])
         (out_dir / "summary.json").write_text(json.dumps(json_ready(summary), indent=2) + "\n")
         raise
     wall = time.perf_counter() - start
@@ -511,6 +526,8 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         summary["error_component"] = getattr(error, "component", None)
         summary["error_variable"] = getattr(error, "variable", None)
         summary["error_time_s"] = getattr(error, "time", None)
+        summary["rows"] = extent.rows
+        summary["last_time_s"] = extent.last_time
     summary["results_csv"] = results_csv
     summary["plots"] = [p.name for p in made]
     (out_dir / "summary.json").write_text(json.dumps(json_ready(summary), indent=2) + "\n")

@@ -176,6 +176,8 @@ def test_a_stopped_run_keeps_its_rows_and_says_so(built_fmus, fmu_dir, tmp_path,
 
     rows = read_csv(out / "results.csv")
     assert 10 < len(rows["time"]) < 60001
+    # the summary says how far the run got: the rows on disk and the last of their times
+    assert summary["rows"] == len(rows["time"]) and summary["last_time_s"] == rows["time"][-1]
     assert list(tmp.iterdir()) == []
 
 

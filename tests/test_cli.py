@@ -106,6 +106,7 @@ def test_unphysical_parameter_names_it_and_keeps_the_summary(run, tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "failed"
     assert summary["error_component"] == "plant"
+    assert summary["rows"] == 0 and summary["last_time_s"] is None, "it failed before the first row"
     assert (tmp_path / "results.csv").exists()
 
 

@@ -389,6 +389,8 @@ def cmd_campaign(args) -> int:
 
     scenario = _load(args)  # the same run options, parsed the same way, as simulate's
     max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
+    if max_runs < 1:
+        raise UsageError(f"--max-runs {max_runs} must be a whole number >= 1")
     variations = [parse_vary(s, max_points=max_runs) for s in args.vary or ()]
     design = make_design(scenario, variations, runs=args.runs, grid=args.grid, campaign_seed=args.campaign_seed,
                          max_runs=max_runs)

@@ -235,6 +235,8 @@ CASES = [
                                  "--fmu-dir", "{fmus}"],
      lambda t: (_write(t / "s.toml", "stop_time = 0.5\n"), _write(t / "regress_x.toml", 'scenario = "s.toml"\n')), 1,
      r"--junit-xml /dev/full: cannot write the report \(No space left on device\)"),
+    ("campaign-max-runs-negative", ["campaign", "--runs", "2", "--max-runs", "-5", "--fmu-dir", "{fmus}", "--out",
+                                    "{tmp}/c"], None, 2, r"--max-runs -5 must be a whole number >= 1"),
     ("campaign-too-many-runs", ["campaign", "--runs", "100000000", "--fmu-dir", "{fmus}", "--out", "{tmp}/c"], None, 1,
      r"the campaign has 100000000 runs, more than it holds \(--max-runs 100000\)"),
     ("regress-junit-under-a-file", ["regress", "{tmp}/regress_x.toml", "--junit-xml", "{tmp}/f/r.xml",

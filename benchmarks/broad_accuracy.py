@@ -63,11 +63,14 @@ UNWEIGHTED = dict(mag_dev_weight=0.0, mag_dev_samples=1.0)
 #: the rows kept as they were before this round of issue #19 (BenchOptions' defaults changed since): the gyro
 #: sample stamped t_k drives [t_k, t_k+1), no low-pass of the accelerometer, the heading's Kalman gain
 START = dict(gyro_timing="start", heading_decoupled=False, acc_lp_samples=1.0, acc_lp_filter="direction",
-             rest_rate=0.0)
+             rest_rate=0.0, mag_gate_norm=0.0)
 
 #: The base of the MEKF's candidates: the bench default's choices (vectors, heading, gated sigmas, field weighting)
 MEKF_BASE = dict(variant="MEKF", measurement="vectors", mag_mode="heading", tuning="gated",
-                 mag_dev_weight=2.0, mag_dev_samples=500.0)
+                 mag_dev_weight=2.0, mag_dev_samples=500.0, mag_gate_norm=0.0)
+
+#: the magnetic-disturbance gate's time limit: 60 s at BROAD's 2000/7 Hz (VQF's magMaxRejectionTime)
+GATE_SAMPLES = 17143.0
 
 #: The tuned set before the strapdown low-pass and the gyro timing (the estimator's own: START)
 PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, acc_lp_filter="direction",
@@ -76,7 +79,11 @@ PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, a
 #: The MEKF's one parameter set chosen on all 21 trials by ``--tune`` (the best candidate; docs/bench.md)
 MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, gyro_timing="end", acc_lp_filter="strapdown",
                   acc_lp_samples=571.0, R_sigma=(0.003, 0.003, 0.1), rest_rate=0.02,
-                  P0_sigma=(0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), Q_sigma=(0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7))
+                  P0_sigma=(0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), Q_sigma=(0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7),
+                  mag_dev_weight=0.0, mag_gate_norm=0.15, mag_gate_samples=GATE_SAMPLES)
+
+#: The tuned set before the magnetic-disturbance gate (the field weighting 2 / 500 instead)
+WEIGHTED_TUNED = dict(MEKF_TUNED, mag_dev_weight=2.0, mag_gate_norm=0.0, mag_gate_samples=0.0)
 
 
 def trial_names(data: Path) -> list[str]:
@@ -112,10 +119,12 @@ def rows() -> list[tuple[str, callable]]:
         ("FKEq accmag, document", ours(BenchOptions("FKEq", "accmag", "document", **UNWEIGHTED, **START))),
         ("FKEqb vectors heading, document", ours(BenchOptions("FKEqb", "vectors", "document", **UNWEIGHTED, **START))),
         ("FKEqb vectors heading, gated, field weighting 2/500 (bench default before #19)",
-         ours(BenchOptions("FKEqb", "vectors", "gated", **START))),
+         ours(BenchOptions("FKEqb", "vectors", "gated", mag_dev_weight=2.0, mag_dev_samples=500.0, **START))),
         ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED, **START))),
         ("MEKF, previous tuned set (PREVIOUS_TUNED)", _run_candidate(PREVIOUS_TUNED)),
-        ("MEKF, the tuned set (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),
+        ("MEKF, the tuned set with the field weighting (WEIGHTED_TUNED, the bench default before the gate)",
+         _run_candidate(WEIGHTED_TUNED)),
+        ("MEKF, the tuned set with the disturbance gate (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),
         ("VQF, causal, default parameters", lambda t: score(t, run_vqf(t[1]), ours=False)),
         (f"ahrs Madgwick, gain {MADGWICK_GAIN:g}", lambda t: score(t, run_madgwick(t[1], t[2], MADGWICK_GAIN))),
         ("ahrs EKF, default noises", lambda t: score(t, run_ahrs_ekf(t[1], t[2]))),
@@ -202,7 +211,22 @@ def candidates() -> dict[str, dict]:
             "P0_sigma": (0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), "Q_sigma": (0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7),
             "mag_dev_weight": 0.0, "mag_dev_samples": 1.0},
     }
+    # the magnetic-disturbance gate (mag_gate_*, as VQF rejects a disturbed field) instead of the field weighting,
+    # on the chosen set: the magnetometer believed fully (R_mag) while the field's magnitude is within the gate
+    # of the reference's and its dip within 10 deg, rejected while it is not, for at most 60 s
+    chosen = grid["strapdown 2 s, R_acc 0.003, R_mag 0.1, rest detection 0.02 rad/s, bias 5e-4"]
+    gate = {"mag_dev_weight": 0.0, "mag_gate_samples": GATE_SAMPLES}
+    for norm, r_mag, samples in GATE_GRID:
+        label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, gate {norm:g} / 10 deg / 60 s"
+                 f"{f' (averaged over {samples:g})' if samples != 500.0 else ''}, R_mag {r_mag:g}")
+        grid[label] = {**chosen, **gate, "mag_gate_norm": norm, "mag_dev_samples": samples,
+                       "R_sigma": (0.003, 0.003, r_mag)}
     return {label: {**base, **extra} for label, extra in grid.items()}
+
+
+#: the gate's candidates: (mag_gate_norm, R_mag, mag_dev_samples: the averaging of the deviations)
+GATE_GRID = ((0.15, 0.1, 500.0), (0.15, 0.07, 500.0), (0.15, 0.05, 500.0), (0.2, 0.07, 500.0), (0.15, 0.07, 15.0),
+             (0.15, 0.15, 500.0), (0.15, 0.125, 500.0))
 
 
 def _run_candidate(fields: dict):
@@ -297,10 +321,10 @@ def main(argv=None) -> int:
         print(f"\nRMSE in deg (total / heading / inclination) over the movement samples, BROAD's measures, no "
               f"heading offset removed. Data: {BROAD_CITATION}.")
         if args.plot:
-            plot(trials, cache, args.plot, ["MEKF, the tuned set (MEKF_TUNED, the bench default)",
-                                             "VQF, causal, default parameters", "MEKF, previous tuned set (PREVIOUS_TUNED)",
-                                             "FKEqb vectors heading, gated, field weighting 2/500 (bench default "
-                                             "before #19)"])
+            plot(trials, cache, args.plot, ["MEKF, the tuned set with the disturbance gate (MEKF_TUNED, the bench "
+                                             "default)", "VQF, causal, default parameters",
+                                             "MEKF, the tuned set with the field weighting (WEIGHTED_TUNED, the bench "
+                                             "default before the gate)", "MEKF, previous tuned set (PREVIOUS_TUNED)"])
     print(f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
     return 0
 

@@ -425,7 +425,7 @@ def test_bad_acc_lp_filter_is_refused():
         FilterConfig.from_tuning("MEKF", "recorded", acc_lp_filter="median")
 
 
-def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0):
+def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0, weight: float = 5.0, **config):
     """Rotation about the vertical at 100 Hz, the gyro's z reading 0.2 deg/s off (the bias frozen at 0: the
     gated preset's bias sigmas), the field 12 % stronger and 4 deg steeper from 10 s on (another place in
     the room), field-deviation weighting 5 over 50 samples. Returns the heading error (deg) and the
@@ -437,8 +437,8 @@ def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0):
     w = np.array([0.0, 0.0, 0.1])
     q = euler123_to_quaternion(np.radians([2.0, -1.0, 10.0]))
     cfg = FilterConfig.from_tuning("MEKF", "gated", S_g=np.eye(3), heading_decoupled=True,
-                                   mag_ref_samples=mag_ref_samples)
-    est = AttitudeEstimator(cfg, "vectors", q0=q, vectors=VectorModel(DEFAULT_M_REF, "heading", mag_dev_weight=5.0,
+                                   mag_ref_samples=mag_ref_samples, **config)
+    est = AttitudeEstimator(cfg, "vectors", q0=q, vectors=VectorModel(DEFAULT_M_REF, "heading", mag_dev_weight=weight,
                                                                       mag_dev_samples=50.0))
     m0 = np.array(DEFAULT_M_REF, dtype=float)
     dip0, n0 = math.atan2(m0[2], math.hypot(m0[0], m0[1])), np.linalg.norm(m0)
@@ -480,3 +480,74 @@ def test_a_field_changed_for_good_is_believed_again_with_a_following_reference()
 def test_bad_mag_ref_samples_is_refused():
     with pytest.raises(ParameterError, match="mag_ref_samples"):
         FilterConfig.from_tuning("MEKF", "recorded", mag_ref_samples=0.5)
+
+
+def test_disturbance_gate_rejects_a_magnet_and_the_gyro_holds_the_heading():
+    """The magnetic-disturbance gate (mag_gate_norm = 0.1, the dip's 10 deg; deviations averaged over 5
+    samples, so that the gate shuts before the field has pulled the heading; no field weighting): the
+    magnet (10 to 20 s) moves the field's magnitude and dip far past the thresholds, the magnetometer
+    is rejected and the gyro holds the heading: the error stays below 1 deg where the plain MEKF's
+    follows the field past 10 deg, and below the weighted filter's (weight 5 over 50 samples, which
+    still believes the disturbed field a little); before the magnet the gate costs nothing."""
+    _, plain = _disturbed_run({}, magnet=True)
+    _, weighted = _disturbed_run({"mag_dev_weight": 5.0, "mag_dev_samples": 50.0}, magnet=True)
+    _, gated = _disturbed_run({"mag_dev_samples": 5.0}, magnet=True, mag_gate_norm=0.1)
+    print(f"\nmagnet: max heading error plain {plain.max():.2f}, weighted {weighted.max():.2f}, "
+          f"gated {gated.max():.2f} deg")
+    assert plain.max() > 10.0
+    assert gated.max() < 1.0 and gated.max() < weighted.max()
+    assert abs(gated[:1000].max() - plain[:1000].max()) < 0.05
+
+
+def test_disturbance_gate_takes_a_lasting_disturbance_as_the_new_field():
+    """The gate's time limit (mag_gate_samples = 1000, 10 s at 100 Hz): the field moves for good at 10 s
+    (12 % stronger, 4 deg steeper) while the gyro's z reading is 0.2 deg/s off (the bias frozen).
+    Without a limit the magnetometer stays rejected and the heading drifts with the offset (past
+    5 deg by 60 s); with it the moved field becomes the reference after the limit (once), is believed
+    again, and over the last 20 s the heading error stays at the correction's lag (below 2.5 deg,
+    steady within 0.2 deg)."""
+    from fmus.estimator.mekf import MultiplicativeFilter
+
+    forever, _ = _moved_field_run(0.0, weight=0.0, mag_gate_norm=0.05)
+    limited, dev = _moved_field_run(0.0, weight=0.0, mag_gate_norm=0.05, mag_gate_samples=1000.0)
+    print(f"\nmoved field: heading error at the end, rejected for good {forever[-1]:.2f}, "
+          f"with the time limit {limited[-2000:].max():.2f} deg")
+    assert forever[-1] > 5.0 and forever[-1] > forever[-2000] + 2.0
+    assert limited[-2000:].max() < 2.5 and np.ptp(limited[-2000:]) < 0.2
+    assert abs(dev[-1]) < 0.01
+    assert limited[:900].max() < 1.0 and forever[:900].max() < 1.0  # the same before the move
+    flt = MultiplicativeFilter(FilterConfig.from_tuning("MEKF", "gated", mag_gate_norm=0.05, mag_gate_samples=3.0),
+                               vectors=VectorModel(DEFAULT_M_REF, "heading", mag_dev_samples=1.0))
+    m = 1.2 * np.array(DEFAULT_M_REF, dtype=float)
+    flags = []
+    for _ in range(6):
+        flt.update_vectors_sample((0.0, 0.0, -1.0), tuple(m))
+        flags.append(flt.mag_disturbed)
+    assert flags == [True, True, True, False, False, False] and flt.mag_reacquired == 1
+
+
+def test_disturbance_gate_keeps_its_count_in_the_state():
+    """state() / restore() bring back the gate's count and flags: a restored filter repeats the updates."""
+    from fmus.estimator.mekf import MultiplicativeFilter
+
+    flt = MultiplicativeFilter(FilterConfig.from_tuning("MEKF", "gated", mag_gate_norm=0.05, mag_gate_samples=3.0),
+                               vectors=VectorModel(DEFAULT_M_REF, "heading", mag_dev_samples=1.0))
+    m = tuple(1.2 * np.array(DEFAULT_M_REF, dtype=float))
+    flt.update_vectors_sample((0.0, 0.0, -1.0), m)
+    saved = flt.state()
+    first = []
+    for _ in range(3):
+        flt.update_vectors_sample((0.0, 0.0, -1.0), m)
+        first.append((flt.mag_disturbed, flt.mag_reacquired))
+    flt.restore(saved)
+    again = []
+    for _ in range(3):
+        flt.update_vectors_sample((0.0, 0.0, -1.0), m)
+        again.append((flt.mag_disturbed, flt.mag_reacquired))
+    assert first == again and first[-1] == (False, 1)
+
+
+@pytest.mark.parametrize("name, value", [("mag_gate_norm", -0.1), ("mag_gate_dip", 0.0), ("mag_gate_samples", -1.0)])
+def test_bad_mag_gate_is_refused(name, value):
+    with pytest.raises(ParameterError, match=name):
+        FilterConfig.from_tuning("MEKF", "recorded", **{name: value})

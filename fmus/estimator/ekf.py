@@ -194,6 +194,18 @@ class FilterConfig:
         (exponential, >= 1), so that a field that has changed for good (another place in the
         room) is believed again once the change is older than that; 0 = the fixed reference
         (default).
+    mag_gate_norm : float
+        MEKF, vectors: the magnetic-disturbance gate (0 = off, default): the field is taken as
+        disturbed while its averaged magnitude deviation (``mag_dev_samples``) exceeds this
+        fraction of the reference's or its averaged dip deviation exceeds ``mag_gate_dip``;
+        while disturbed the magnetometer is rejected (the gyro holds the heading). As VQF
+        detects a disturbance (Laidig and Seel 2023: norm and dip against a reference).
+    mag_gate_dip : float
+        MEKF, ``mag_gate_norm > 0``: the dip deviation of a disturbed field, rad (> 0).
+    mag_gate_samples : float
+        MEKF, ``mag_gate_norm > 0``: the rejection's time limit in samples (0 = none): a
+        disturbance that lasts longer (counted up while disturbed, down twice as fast while
+        not) is taken as the new field, whose magnitude and dip become the reference.
 
     Raises
     ------
@@ -220,6 +232,9 @@ class FilterConfig:
     acc_lp_samples: float = 1.0
     acc_lp_filter: str = "direction"
     mag_ref_samples: float = 0.0
+    mag_gate_norm: float = 0.0
+    mag_gate_dip: float = 0.17453292519943295
+    mag_gate_samples: float = 0.0
 
     def __post_init__(self) -> None:
         require_choice("variant", self.variant, VARIANTS)
@@ -252,6 +267,15 @@ class FilterConfig:
         if not (v == 0.0 or v >= 1.0):
             raise ParameterError("mag_ref_samples", v, "0 (the fixed reference) or >= 1 (samples)")
         object.__setattr__(self, "mag_ref_samples", float(v))
+        for name, what in (("mag_gate_norm", ">= 0 (relative; 0 = off)"), ("mag_gate_samples", ">= 0 (samples; 0 = none)")):
+            v = require_finite(name, getattr(self, name))
+            if v < 0.0:
+                raise ParameterError(name, v, what)
+            object.__setattr__(self, name, float(v))
+        v = require_finite("mag_gate_dip", self.mag_gate_dip)
+        if not v > 0.0:
+            raise ParameterError("mag_gate_dip", v, "> 0 rad")
+        object.__setattr__(self, "mag_gate_dip", float(v))
         require_choice("q_noise", self.q_noise, Q_NOISE_MODES)
         n, m = _N_STATES[self.variant], _N_NOISES[self.variant]
         p0 = _sigmas("P0_sigma", self.P0_sigma, n)
@@ -302,7 +326,8 @@ class FilterConfig:
             Gyro calibration.
         **mekf
             ``bias_model``, ``bias_tau``, ``rest_rate``, ``rest_samples``, ``rest_sigma``,
-            ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter``, ``mag_ref_samples`` (MEKF; any other
+            ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter``, ``mag_ref_samples``, ``mag_gate_norm``, ``mag_gate_dip``,
+            ``mag_gate_samples`` (MEKF; any other
             name is refused).
 
         Raises

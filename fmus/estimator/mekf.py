@@ -71,6 +71,14 @@ Measurements (analytic Jacobians, tested against finite differences)
   measured field (exponential over ``mag_ref_samples``), so a field that changed for good is
   believed again after a while (VQF's acceptance of a new field, Laidig and Seel 2023), while
   a short disturbance still deviates from it.
+- Magnetic-disturbance gate (``mag_gate_norm > 0``; after VQF's magnetic disturbance
+  rejection, Laidig and Seel 2023): the field is disturbed while its averaged magnitude
+  deviates from the reference's by more than ``mag_gate_norm`` (relative) or its averaged dip
+  by more than ``mag_gate_dip``; then the magnetometer's variance is set to
+  ``_REJECTED_VARIANCE`` (its gain vanishes: the gyro holds the heading), and the reference
+  does not follow the field (``mag_ref_samples``). A rejection longer than
+  ``mag_gate_samples`` (counted up while disturbed, down twice as fast while not) ends: the
+  field then seen is taken as the new reference, and believed.
 - Rest detection (``rest_rate > 0``): when the corrected rate ``|S_g w_g - b|``, averaged
   over ``rest_samples`` samples (exponential), and the sample's own are both below
   ``rest_rate`` (rad/s), and ``|f|`` is within ``rest_acc`` of 1 g, the table is taken to be
@@ -100,6 +108,8 @@ __all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma", "butte
 #: gyro-bias models of the MEKF
 BIAS_MODELS = ("walk", "markov")
 _I6 = np.eye(6)
+#: the magnetometer's variance while the disturbance gate rejects it (rad^2): its gain vanishes
+_REJECTED_VARIANCE = 1e12
 
 
 def mekf_euler_and_sigma(q, P) -> tuple[tuple, tuple]:
@@ -139,6 +149,10 @@ class MultiplicativeFilter(EstimateAccess):
         As :class:`fmus.estimator.ekf.AttitudeFilter`.
     rest_updates : int
         Number of zero-rate pseudo-measurements made.
+    mag_disturbed : bool
+        Whether the disturbance gate rejected the magnetometer at the last update.
+    mag_reacquired : int
+        Number of times the gate took a lasting disturbance as the new field.
     """
 
     def __init__(self, config: FilterConfig, q0=None, euler0=None, b0=None,
@@ -162,6 +176,13 @@ class MultiplicativeFilter(EstimateAccess):
         self._mag_ref_alpha = 1.0 / config.mag_ref_samples if config.mag_ref_samples > 0.0 else 0.0
         self._field_ref = (self._m_ref_norm, self._dip_ref)
         self.mag_deviation = (0.0, 0.0)
+        # the magnetic-disturbance gate (mag_gate_norm > 0): thresholds, time limit, rejection count
+        self._gate_norm = config.mag_gate_norm
+        self._gate_dip = config.mag_gate_dip
+        self._gate_limit = config.mag_gate_samples
+        self._gate_count = 0.0
+        self.mag_disturbed = False
+        self.mag_reacquired = 0
         if q0 is None:
             q0 = euler123_to_quaternion(np.zeros(3) if euler0 is None else np.asarray(euler0, dtype=float))
         q0 = [float(x) for x in q0]
@@ -222,12 +243,14 @@ class MultiplicativeFilter(EstimateAccess):
     def state(self) -> FilterState:
         """What the next update and propagation start from (references: nothing is changed in place)."""
         return FilterState(self._q, self._b, self.P, (self.mag_deviation, self._rate_avg, self.rest_updates,
-                                                      self._f_lp, self._q_gyro, self._field_ref))
+                                                      self._f_lp, self._q_gyro, self._field_ref,
+                                                      (self._gate_count, self.mag_disturbed, self.mag_reacquired)))
 
     def restore(self, state: FilterState) -> None:
         """Return to a state of :meth:`state`."""
         self._q, self._b, self.P, extra = state
-        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro, self._field_ref = extra
+        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro, self._field_ref, gate = extra
+        self._gate_count, self.mag_disturbed, self.mag_reacquired = gate
 
     euler_and_sigma = staticmethod(mekf_euler_and_sigma)
 
@@ -443,7 +466,7 @@ class MultiplicativeFilter(EstimateAccess):
         if self._acc_weight > 0.0:
             d = self._acc_weight * dev_a
             ra += d * d
-        if self._mag_weight > 0.0:
+        if self._mag_weight > 0.0 or self._gate_norm > 0.0:
             md = (2.0 * (e1 * e3 - e2 * eta) * mx + 2.0 * (e2 * e3 + e1 * eta) * my
                   + (eta * eta - e1 * e1 - e2 * e2 + e3 * e3) * mz) / nm
             a = self._mag_alpha
@@ -453,10 +476,16 @@ class MultiplicativeFilter(EstimateAccess):
             dn = dn0 + a * (nm / ref_norm - 1.0 - dn0)
             dd = dd0 + a * (dip - ref_dip - dd0)
             self.mag_deviation = (dn, dd)
-            if self._mag_ref_alpha > 0.0:
+            disturbed = self._gate_norm > 0.0 and self._mag_gate(dn, dd)
+            if self._mag_ref_alpha > 0.0 and not disturbed:
                 b = self._mag_ref_alpha
+                ref_norm, ref_dip = self._field_ref
                 self._field_ref = (ref_norm + b * (nm - ref_norm), ref_dip + b * (dip - ref_dip))
-            rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
+            if self._mag_weight > 0.0:
+                dn, dd = self.mag_deviation
+                rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
+            if disturbed:
+                rm = _REJECTED_VARIANCE
         a1, a2, a3 = ha
         if self._heading_only:
             # rows: [(C r1) x] (3) and the down axis C d = -C r1 (1)
@@ -502,6 +531,33 @@ class MultiplicativeFilter(EstimateAccess):
         self._residual_args = (q0, (fx, fy, fz), (mx, my, mz), self.vectors.m_ref)
         self.vector_residual = ya + ym
         self.heading_residual = psi_res
+
+    def _mag_gate(self, dn: float, dd: float) -> bool:
+        """The magnetic-disturbance gate (``mag_gate_norm > 0``): whether the field is rejected at this sample.
+
+        Disturbed while ``|dn| > mag_gate_norm`` or ``|dd| > mag_gate_dip`` (the averaged
+        deviations from the reference). The rejection count goes up by one per disturbed sample
+        and down by two per undisturbed one (not below zero); when it passes
+        ``mag_gate_samples`` (> 0) the disturbance is taken as the new field: the reference
+        becomes the averaged measured magnitude and dip, the deviation and the count restart
+        from zero, and the magnetometer is believed again.
+        """
+        disturbed = abs(dn) > self._gate_norm or abs(dd) > self._gate_dip
+        if not disturbed:
+            self._gate_count = max(self._gate_count - 2.0, 0.0)
+            self.mag_disturbed = False
+            return False
+        self._gate_count += 1.0
+        if 0.0 < self._gate_limit < self._gate_count:
+            ref_norm, ref_dip = self._field_ref
+            self._field_ref = (ref_norm * (1.0 + dn), ref_dip + dd)
+            self.mag_deviation = (0.0, 0.0)
+            self._gate_count = 0.0
+            self.mag_reacquired += 1
+            self.mag_disturbed = False
+            return False
+        self.mag_disturbed = True
+        return True
 
     def _correct(self, K: np.ndarray, H_t: np.ndarray, r: np.ndarray, R_diag: np.ndarray, t) -> None:
         """Joseph-form covariance update (``H = [H_t, 0]``) with the reset folded in, then the reset of the estimate.

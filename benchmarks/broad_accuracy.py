@@ -79,11 +79,11 @@ PREVIOUS_TUNED = dict(MEKF_BASE, heading_decoupled=True, acc_lp_samples=285.0, a
 #: The MEKF's one parameter set chosen on all 21 trials by ``--tune`` (the best candidate; docs/bench.md)
 MEKF_TUNED = dict(MEKF_BASE, heading_decoupled=True, gyro_timing="end", acc_lp_filter="strapdown",
                   acc_lp_samples=571.0, R_sigma=(0.003, 0.003, 0.1), rest_rate=0.02,
-                  P0_sigma=(0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), Q_sigma=(0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7),
-                  mag_dev_weight=0.0, mag_gate_norm=0.15, mag_gate_samples=GATE_SAMPLES)
+                  P0_sigma=(0.0, 0.0, 0.0, 0.0, 5e-4, 5e-4, 5e-4), Q_sigma=(0.0, 0.0, 0.0, 1e-7, 1e-7, 1e-7))
 
-#: The tuned set before the magnetic-disturbance gate (the field weighting 2 / 500 instead)
-WEIGHTED_TUNED = dict(MEKF_TUNED, mag_dev_weight=2.0, mag_gate_norm=0.0, mag_gate_samples=0.0)
+#: That set with the magnetic-disturbance gate instead of the field weighting: the best candidate of ``--tune`` on
+#: all 21 trials, but not the default: chosen leave-trials-out, the gate's candidates made the held-out scores worse
+GATED_TUNED = dict(MEKF_TUNED, mag_dev_weight=0.0, mag_gate_norm=0.15, mag_gate_samples=GATE_SAMPLES)
 
 
 def trial_names(data: Path) -> list[str]:
@@ -122,9 +122,8 @@ def rows() -> list[tuple[str, callable]]:
          ours(BenchOptions("FKEqb", "vectors", "gated", mag_dev_weight=2.0, mag_dev_samples=500.0, **START))),
         ("MEKF vectors heading, document", ours(BenchOptions("MEKF", "vectors", "document", **UNWEIGHTED, **START))),
         ("MEKF, previous tuned set (PREVIOUS_TUNED)", _run_candidate(PREVIOUS_TUNED)),
-        ("MEKF, the tuned set with the field weighting (WEIGHTED_TUNED, the bench default before the gate)",
-         _run_candidate(WEIGHTED_TUNED)),
-        ("MEKF, the tuned set with the disturbance gate (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),
+        ("MEKF, the tuned set (MEKF_TUNED, the bench default)", _run_candidate(MEKF_TUNED)),
+        ("MEKF, the tuned set with the disturbance gate (GATED_TUNED, not the default)", _run_candidate(GATED_TUNED)),
         ("VQF, causal, default parameters", lambda t: score(t, run_vqf(t[1]), ours=False)),
         (f"ahrs Madgwick, gain {MADGWICK_GAIN:g}", lambda t: score(t, run_madgwick(t[1], t[2], MADGWICK_GAIN))),
         ("ahrs EKF, default noises", lambda t: score(t, run_ahrs_ekf(t[1], t[2]))),
@@ -321,10 +320,10 @@ def main(argv=None) -> int:
         print(f"\nRMSE in deg (total / heading / inclination) over the movement samples, BROAD's measures, no "
               f"heading offset removed. Data: {BROAD_CITATION}.")
         if args.plot:
-            plot(trials, cache, args.plot, ["MEKF, the tuned set with the disturbance gate (MEKF_TUNED, the bench "
-                                             "default)", "VQF, causal, default parameters",
-                                             "MEKF, the tuned set with the field weighting (WEIGHTED_TUNED, the bench "
-                                             "default before the gate)", "MEKF, previous tuned set (PREVIOUS_TUNED)"])
+            plot(trials, cache, args.plot, ["MEKF, the tuned set (MEKF_TUNED, the bench default)",
+                                             "VQF, causal, default parameters",
+                                             "MEKF, the tuned set with the disturbance gate (GATED_TUNED, not the "
+                                             "default)", "MEKF, previous tuned set (PREVIOUS_TUNED)"])
     print(f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
     return 0
 

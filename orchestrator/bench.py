@@ -47,7 +47,7 @@ from typing import Optional
 import numpy as np
 
 from fmus.estimator.alignment import Alignment, self_align
-from fmus.estimator.tunings import GATED_MAG_DEV_SAMPLES
+from fmus.estimator.tunings import GATED_MAG_DEV_SAMPLES, GATED_MAG_DEV_WEIGHT
 from fmus.player.recording import (Recording, hamilton_product, ours_to_reference_quaternion,
                                    read_recording)
 
@@ -92,9 +92,7 @@ class BenchOptions:
         vectors: adaptive accelerometer noise, rad per g of ``| |f| - 1 g |`` (0 = off).
     mag_dev_weight, mag_dev_samples : float
         vectors: adaptive magnetometer noise for a field that deviates from the alignment's
-        (:class:`fmus.estimator.ekf.VectorModel`; weight 0 = off, the default: the MEKF's
-        disturbance gate instead); ``mag_dev_samples`` also averages the deviations the gate
-        (``mag_gate_norm``) looks at.
+        (:class:`fmus.estimator.ekf.VectorModel`; weight 0 = off).
     align : bool
         Self-alignment from the still interval at the start (else the initial attitude is
         the recording's reference at its first valid sample, or zero without one).
@@ -112,8 +110,8 @@ class BenchOptions:
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
     acc_lp_samples, acc_lp_filter, mag_ref_samples, mag_gate_norm, mag_gate_dip, mag_gate_samples
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise,
-        the accelerometer's low-pass, the field reference and the magnetic-disturbance gate
-        (:class:`fmus.estimator.ekf.FilterConfig`).
+        the accelerometer's low-pass, the field reference and the magnetic-disturbance gate (off by
+        default: ``mag_gate_norm = 0``; :class:`fmus.estimator.ekf.FilterConfig`).
     gyro_timing : str
         :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
         ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
@@ -132,7 +130,7 @@ class BenchOptions:
     q_noise: str = "density"
     mag_mode: str = "heading"
     acc_norm_weight: float = 0.0
-    mag_dev_weight: float = 0.0
+    mag_dev_weight: float = GATED_MAG_DEV_WEIGHT
     mag_dev_samples: float = GATED_MAG_DEV_SAMPLES
     align: bool = True
     bias_from_still: bool = True
@@ -154,9 +152,9 @@ class BenchOptions:
     acc_lp_samples: float = 571.0  # 2 s at BROAD's 285.7 Hz
     acc_lp_filter: str = "strapdown"
     mag_ref_samples: float = 0.0
-    mag_gate_norm: float = 0.15
+    mag_gate_norm: float = 0.0
     mag_gate_dip: float = 0.17453292519943295  # 10 deg
-    mag_gate_samples: float = 17143.0  # 60 s at BROAD's 285.7 Hz
+    mag_gate_samples: float = 0.0
     gyro_timing: str = "auto"
 
     def __post_init__(self) -> None:
@@ -338,8 +336,8 @@ def reference_field_report(rec: Recording, al: Alignment) -> tuple[dict, list[st
     if math.isfinite(median) and abs(median / norm - 1.0) > FIELD_NORM_TOLERANCE:
         warnings.append(f"magnetometer: the field's magnitude over the recording (median {median:.0f} nT) differs from "
                         f"the reference's ({norm:.0f} nT, still interval) by {median / norm - 1.0:+.0%}: a magnet or "
-                        "iron near the sensor; keep the MEKF's disturbance gate (mag_gate_norm) or the field-deviation "
-                        "weighting (mag_dev_weight) on, or calibrate the magnetometer")
+                        "iron near the sensor; keep the field-deviation weighting on (mag_dev_weight) or calibrate "
+                        "the magnetometer")
     if declared:
         d = np.asarray(rec.mag_reference_nT, dtype=float)
         d_norm = float(np.linalg.norm(d))

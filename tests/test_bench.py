@@ -449,3 +449,18 @@ def test_bench_default_is_the_tuned_set_of_the_accuracy_benchmark():
     tuned = BenchOptions(**fields)
     al, _ = align_recording(rec, tuned)
     np.testing.assert_array_equal(run_core(rec, BenchOptions(), al), run_core(rec, tuned, al, **sigmas))
+
+
+def test_the_disturbance_gate_options_reach_the_estimator():
+    """BenchOptions' mag_gate_* become the FMU's parameters and the core's filter configuration
+    (off by default, so the default run is the filter without the gate)."""
+    from fmus.estimator.slave import estimator_from_parameters, parameter_starts
+    from orchestrator.bench import estimator_parameters
+
+    rec = synthesize_recording(duration_s=4.0, still_s=2.0, seed=4)
+    options = BenchOptions(mag_dev_weight=0.0, mag_gate_norm=0.15, mag_gate_dip=0.1, mag_gate_samples=500.0)
+    al, _ = align_recording(rec, options)
+    config = estimator_from_parameters({**parameter_starts(), **estimator_parameters(rec, options, al)}).filter.config
+    assert (config.mag_gate_norm, config.mag_gate_dip, config.mag_gate_samples) == (0.15, 0.1, 500.0)
+    default = estimator_from_parameters({**parameter_starts(), **estimator_parameters(rec, BenchOptions(), al)})
+    assert default.filter.config.mag_gate_norm == 0.0

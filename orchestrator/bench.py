@@ -108,9 +108,10 @@ class BenchOptions:
     source : str
         ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
-    acc_lp_samples, acc_lp_filter, mag_ref_samples
-        MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise and
-        the accelerometer's low-pass (:class:`fmus.estimator.ekf.FilterConfig`).
+    acc_lp_samples, acc_lp_filter, mag_ref_samples, mag_gate_norm, mag_gate_dip, mag_gate_samples
+        MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise,
+        the accelerometer's low-pass, the field reference and the magnetic-disturbance gate (off by
+        default: ``mag_gate_norm = 0``; :class:`fmus.estimator.ekf.FilterConfig`).
     gyro_timing : str
         :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
         ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
@@ -151,6 +152,9 @@ class BenchOptions:
     acc_lp_samples: float = 571.0  # 2 s at BROAD's 285.7 Hz
     acc_lp_filter: str = "strapdown"
     mag_ref_samples: float = 0.0
+    mag_gate_norm: float = 0.0
+    mag_gate_dip: float = 0.17453292519943295  # 10 deg
+    mag_gate_samples: float = 0.0
     gyro_timing: str = "auto"
 
     def __post_init__(self) -> None:
@@ -375,7 +379,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "heading_decoupled": int(options.heading_decoupled),
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
                "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter,
-               "mag_ref_samples": float(options.mag_ref_samples)}
+               "mag_ref_samples": float(options.mag_ref_samples), "mag_gate_norm": float(options.mag_gate_norm),
+               "mag_gate_dip": float(options.mag_gate_dip), "mag_gate_samples": float(options.mag_gate_samples)}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
         p[name] = float(v)
     for axis, v in zip(_AXES, bias):
@@ -508,7 +513,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "bias_model",
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
-                                             "acc_lp_filter", "mag_ref_samples")} | {"gyro_timing": gyro_timing(rec, options)},
+                                             "acc_lp_filter", "mag_ref_samples", "mag_gate_norm", "mag_gate_dip",
+                                             "mag_gate_samples")} | {"gyro_timing": gyro_timing(rec, options)},
         "alignment": align_report,
         "reference_field": field_report,
         "warnings": field_warnings,

@@ -105,7 +105,9 @@ def remove_folder(path: Optional[PathLike]) -> None:
 
 
 @atexit.register
-def _remove_all() -> None:
+def remove_all_folders() -> None:
+    """Remove every folder :func:`temporary_folder` made that is still there (also at interpreter
+    exit; a caller that ends the process with ``os._exit`` calls it first)."""
     for path in list(_FOLDERS):
         shutil.rmtree(path, ignore_errors=True)
     _FOLDERS.clear()

@@ -176,6 +176,9 @@ def cmd_simulate(args) -> int:
         kept = (f"the rows done so far are in {results}" if args.format == "csv" else
                 f"{results} cannot be read (not closed; --format csv keeps the rows of a run that may hang)")
         print(f"airbearing: {kept}; summary in {out / 'summary.json'}", file=sys.stderr, flush=True)
+        from .archives import remove_all_folders
+
+        remove_all_folders()  # the stuck FMU keeps its library mapped; its extracted files can go
         os._exit(EXIT_FAILED)
 
     with _StopRequests() as stops:

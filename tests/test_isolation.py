@@ -366,10 +366,13 @@ def test_cli_isolated_run_matches_and_an_isolated_hang_ends_cleanly(iso_fmus, fm
                             ([], "(an FMU in the master's process cannot be interrupted; isolate it to have it "
                                  "killed)")):
         out = tmp_path / f"hang{len(isolate)}"
+        temp = tmp_path / f"tmp{len(isolate)}"
+        temp.mkdir()
         proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "simulate", str(ssp), "--step-timeout",
                                "0.5", "--out", str(out), "--no-plots", *isolate], capture_output=True, text=True,
-                              timeout=60, cwd=_ROOT)
+                              timeout=60, cwd=_ROOT, env={**os.environ, "TMPDIR": str(temp)})
         assert proc.returncode == 1
+        assert list(temp.iterdir()) == [], "the extraction folders are left behind"
         line = ("airbearing: error: component 'bad': fmi2DoStep did not return within the step timeout of 0.5 s "
                 f"at t = 0.3 s {ending}")
         assert line in proc.stderr.splitlines()

@@ -26,7 +26,7 @@ from ..attitude import wrap_angle
 from ..errors import ParameterError, require_nonnegative, require_positive
 from .law import DEFAULT_K_D, DEFAULT_K_DB, DEFAULT_K_P, require_pd_gains
 
-__all__ = ["PwmPdGains", "pwm_pd_duty", "pwm_pd_command", "DEFAULT_K_U", "DEFAULT_T_ON_MIN", "DEFAULT_SAMPLE_TIME"]
+__all__ = ["PwmPdGains", "pd_input", "require_valve_timing", "pwm_pd_duty", "pwm_pd_command", "DEFAULT_K_U", "DEFAULT_T_ON_MIN", "DEFAULT_SAMPLE_TIME"]
 
 #: Duty cycle per rad of switching function (1/rad): saturates at |s| = 1/k_u = 0.57 deg
 DEFAULT_K_U = 100.0
@@ -76,10 +76,7 @@ class PwmPdGains:
         k_p, k_d = require_pd_gains(k_p, k_d)
         k_u = require_positive("k_u", k_u)
         k_db = require_nonnegative("k_db", k_db)
-        sample_time = require_positive("sample_time", sample_time)
-        t_on_min = require_nonnegative("t_on_min", t_on_min)
-        if not t_on_min < sample_time:
-            raise ParameterError("t_on_min", t_on_min, f"< sample_time = {sample_time!r} s")
+        t_on_min, sample_time = require_valve_timing(t_on_min, sample_time)
         return cls(k_p=k_p, k_d=k_d, k_u=k_u, k_db=k_db, t_on_min=t_on_min, sample_time=sample_time)
 
     @property
@@ -88,11 +85,33 @@ class PwmPdGains:
         return self.t_on_min / self.sample_time
 
 
+def require_valve_timing(t_on_min: float, sample_time: float) -> tuple[float, float]:
+    """The valve's minimum on-time (``>= 0``) and the control sample time (``> 0``), the first below
+    the second (a pulse law cannot fire shorter than the valve opens, or longer than a step).
+
+    Raises
+    ------
+    ParameterError
+        Naming the value out of range.
+    """
+    sample_time = require_positive("sample_time", sample_time)
+    t_on_min = require_nonnegative("t_on_min", t_on_min)
+    if not t_on_min < sample_time:
+        raise ParameterError("t_on_min", t_on_min, f"< sample_time = {sample_time!r} s")
+    return t_on_min, sample_time
+
+
+def pd_input(error: float, rate: float, k_p: float, k_d: float, k_u: float, k_db: float) -> float:
+    """The PD command ``-k_u (k_p e + k_d w)`` of one axis, 0 inside the dead band ``|e| <= k_db``
+    (rad, rad/s in): what the PWM law saturates and the PWPF modulator filters."""
+    if not abs(error) > k_db:
+        return 0.0
+    return -k_u * (k_p * error + k_d * rate)
+
+
 def pwm_pd_duty(error: float, rate: float, gains: PwmPdGains) -> float:
     """The duty cycle of one axis (error in rad, already wrapped; rate in rad/s)."""
-    if not abs(error) > gains.k_db:
-        return 0.0
-    d = -gains.k_u * (gains.k_p * error + gains.k_d * rate)
+    d = pd_input(error, rate, gains.k_p, gains.k_d, gains.k_u, gains.k_db)
     d = 1.0 if d > 1.0 else (-1.0 if d < -1.0 else d)
     if abs(d) < gains.duty_min:
         return 0.0

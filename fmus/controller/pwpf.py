@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from ..attitude import wrap_angle
 from ..errors import ParameterError, require_nonnegative, require_positive
 from .law import DEFAULT_K_D, DEFAULT_K_DB, DEFAULT_K_P, require_pd_gains
-from .pwm import DEFAULT_SAMPLE_TIME, DEFAULT_T_ON_MIN
+from .pwm import DEFAULT_SAMPLE_TIME, DEFAULT_T_ON_MIN, pd_input, require_valve_timing
 
 __all__ = ["PwpfParameters", "PwpfAxisState", "pwpf_step", "pwpf_input", "pwpf_command", "static_duty_cycle",
            "DEFAULT_K_M", "DEFAULT_TAU", "DEFAULT_U_ON", "DEFAULT_U_OFF", "DEFAULT_PWPF_K_U"]
@@ -109,10 +109,7 @@ class PwpfParameters:
             raise ParameterError("pwpf_U_off", U_off, f"< pwpf_U_on = {U_on!r} (a Schmitt trigger needs hysteresis)")
         if not U_on < K_m:
             raise ParameterError("pwpf_U_on", U_on, f"< pwpf_K_m = {K_m!r} (else no input in [-1, 1] fires)")
-        sample_time = require_positive("sample_time", sample_time)
-        t_on_min = require_nonnegative("t_on_min", t_on_min)
-        if not t_on_min < sample_time:
-            raise ParameterError("t_on_min", t_on_min, f"< sample_time = {sample_time!r} s")
+        t_on_min, sample_time = require_valve_timing(t_on_min, sample_time)
         return cls(k_p=k_p, k_d=k_d, k_u=k_u, k_db=k_db, K_m=K_m, tau=tau, U_on=U_on, U_off=U_off,
                    t_on_min=t_on_min, sample_time=sample_time)
 
@@ -169,9 +166,7 @@ def pwpf_step(r: float, state: PwpfAxisState, h: float, p: PwpfParameters) -> tu
 
 def pwpf_input(error: float, rate: float, p: PwpfParameters) -> float:
     """The modulator's input ``-k_u (k_p e + k_d w)``, 0 inside the dead band (rad, rad/s in)."""
-    if not abs(error) > p.k_db:
-        return 0.0
-    return -p.k_u * (p.k_p * error + p.k_d * rate)
+    return pd_input(error, rate, p.k_p, p.k_d, p.k_u, p.k_db)
 
 
 def pwpf_command(angles, rates, reference, state, p: PwpfParameters):

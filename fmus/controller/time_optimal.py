@@ -45,7 +45,7 @@ from .. import testbed
 from ..attitude import wrap_angle
 from ..errors import ParameterError, require_nonnegative, require_positive
 from .law import DEFAULT_K_DB, DEFAULT_T_Q
-from .pwm import DEFAULT_SAMPLE_TIME, DEFAULT_T_ON_MIN
+from .pwm import DEFAULT_SAMPLE_TIME, DEFAULT_T_ON_MIN, require_valve_timing
 
 __all__ = ["TimeOptimalParameters", "switching_curve", "time_optimal_axis", "time_optimal_command",
            "DEFAULT_W_DB", "DEFAULT_INERTIA_DIAGONAL", "INITIAL_AXIS_STATE"]
@@ -105,10 +105,7 @@ class TimeOptimalParameters:
         rate_gain = require_positive("rate_gain", rate_gain)
         if rate_gain > 1.0:
             raise ParameterError("rate_gain", rate_gain, "<= 1 (1 takes the measured rate as it is)")
-        sample_time = require_positive("sample_time", sample_time)
-        t_on_min = require_nonnegative("t_on_min", t_on_min)
-        if not t_on_min < sample_time:
-            raise ParameterError("t_on_min", t_on_min, f"< sample_time = {sample_time!r} s")
+        t_on_min, sample_time = require_valve_timing(t_on_min, sample_time)
         true = tuple(T_q / j for j in J)
         return cls(alpha=tuple(alpha_scale * a for a in true), alpha_true=true, k_db=k_db, w_db=w_db,
                    rate_gain=rate_gain, t_on_min=t_on_min, sample_time=sample_time)

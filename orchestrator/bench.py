@@ -59,7 +59,8 @@ from fmus.errors import AirbearingError
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
-           "magnetic_north_check", "BenchError", "plot_bench"]
+           "magnetic_north_check", "BenchError", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
+           "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
                   "Estimation\", Data 6(7):72, 2021, doi:10.3390/data6070072 (data CC BY 4.0)")
@@ -73,6 +74,16 @@ class BenchError(AirbearingError, ValueError):
 
 #: which step a gyro sample drives (:class:`BenchOptions` ``gyro_timing``)
 GYRO_TIMINGS = ("auto", "start", "end")
+
+#: BROAD's sample rate (Hz): the rate at which the BROAD-tuned presets and the bench's default times were chosen
+BROAD_RATE_HZ = 2000.0 / 7.0
+#: the bench's default times (s) of the options given in samples (None in :class:`BenchOptions`); at BROAD's
+#: rate 500, 100 and 571 samples, the counts they were chosen as (``GATED_MAG_DEV_SAMPLES`` for the first)
+DEFAULT_TIMES_S = {"mag_dev_samples": GATED_MAG_DEV_SAMPLES / BROAD_RATE_HZ, "rest_samples": 0.35,
+                   "acc_lp_samples": 2.0}
+#: the presets tuned on BROAD recordings (their sigmas are fusion weights chosen at BROAD's rate, not a
+#: sensor's noise): carried to another recording by :func:`adapted_sigmas`
+RECORDING_PRESETS = ("recorded", "gated", "broad")
 
 #: what feeds the estimator -> the component's name
 SOURCES = {"table": "recording", "fmu": "player"}
@@ -92,7 +103,11 @@ class BenchOptions:
         vectors: adaptive accelerometer noise, rad per g of ``| |f| - 1 g |`` (0 = off).
     mag_dev_weight, mag_dev_samples : float
         vectors: adaptive magnetometer noise for a field that deviates from the alignment's
-        (:class:`fmus.estimator.ekf.VectorModel`; weight 0 = off).
+        (:class:`fmus.estimator.ekf.VectorModel`; weight 0 = off). ``mag_dev_samples``,
+        ``rest_samples`` and ``acc_lp_samples`` are counts of samples; None (their default) is
+        the bench's default time in seconds (:data:`DEFAULT_TIMES_S`: 1.75 s, 0.35 s, 2 s) at the
+        recording's rate, in whole samples (500, 100 and 571 at BROAD's 285.7 Hz, where they
+        were chosen).
     align : bool
         Self-alignment from the still interval at the start (else the initial attitude is
         the recording's reference at its first valid sample, or zero without one).
@@ -112,6 +127,12 @@ class BenchOptions:
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise,
         the accelerometer's low-pass, the field reference and the magnetic-disturbance gate (off by
         default: ``mag_gate_norm = 0``; :class:`fmus.estimator.ekf.FilterConfig`).
+    adapt_preset : bool
+        Carry a preset tuned on BROAD (:data:`RECORDING_PRESETS`) to the recording
+        (:func:`adapted_sigmas`): its measurement sigmas scaled by ``sqrt(f / 285.7 Hz)`` (``f``
+        the recording's rate), so that its corrections keep the time constants they were chosen
+        with, and its gyro noise raised to the still interval's white noise when the recording's
+        gyro is noisier. No change at BROAD's rate and noise (default True).
     gyro_timing : str
         :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
         ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
@@ -131,7 +152,7 @@ class BenchOptions:
     mag_mode: str = "heading"
     acc_norm_weight: float = 0.0
     mag_dev_weight: float = GATED_MAG_DEV_WEIGHT
-    mag_dev_samples: float = GATED_MAG_DEV_SAMPLES
+    mag_dev_samples: Optional[float] = None  # DEFAULT_TIMES_S: 1.75 s (GATED_MAG_DEV_SAMPLES at BROAD's rate)
     align: bool = True
     bias_from_still: bool = True
     still_window_s: float = 0.5
@@ -144,18 +165,19 @@ class BenchOptions:
     bias_model: str = "walk"
     bias_tau: float = 1000.0
     rest_rate: float = 0.02
-    rest_samples: float = 100.0
+    rest_samples: Optional[float] = None  # DEFAULT_TIMES_S: 0.35 s (100 samples at BROAD's rate)
     rest_sigma: float = 1e-3
     rest_acc: float = 0.05
     heading_decoupled: bool = True
     gyro_scale_sigma: float = 0.0
-    acc_lp_samples: float = 571.0  # 2 s at BROAD's 285.7 Hz
+    acc_lp_samples: Optional[float] = None  # DEFAULT_TIMES_S: 2 s (571 samples at BROAD's rate)
     acc_lp_filter: str = "strapdown"
     mag_ref_samples: float = 0.0
     mag_gate_norm: float = 0.0
     mag_gate_dip: float = 0.17453292519943295  # 10 deg
     mag_gate_samples: float = 0.0
     gyro_timing: str = "auto"
+    adapt_preset: bool = True
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -369,16 +391,17 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
     euler0 = quaternion_to_euler123(np.array(_initial_quaternion(rec, al)))
     bias = al.gyro_bias if (al is not None and options.bias_from_still) else (0.0, 0.0, 0.0)
     m_ref = al.m_ref if al is not None else (rec.mag_reference_nT or DEFAULT_M_REF)
+    counts = sample_counts(rec, options)
     p: dict = {"variant": options.variant, "measurement": options.measurement, "tuning": options.tuning,
                "q_noise": options.q_noise, "mag_mode": options.mag_mode,
                "acc_norm_weight": float(options.acc_norm_weight),
-               "mag_dev_weight": float(options.mag_dev_weight), "mag_dev_samples": float(options.mag_dev_samples),
+               "mag_dev_weight": float(options.mag_dev_weight), "mag_dev_samples": counts["mag_dev_samples"],
                "bias_model": options.bias_model, "bias_tau": float(options.bias_tau),
-               "rest_rate": float(options.rest_rate), "rest_samples": float(options.rest_samples),
+               "rest_rate": float(options.rest_rate), "rest_samples": counts["rest_samples"],
                "rest_sigma": float(options.rest_sigma), "rest_acc": float(options.rest_acc),
                "heading_decoupled": int(options.heading_decoupled),
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
-               "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter,
+               "acc_lp_samples": counts["acc_lp_samples"], "acc_lp_filter": options.acc_lp_filter,
                "mag_ref_samples": float(options.mag_ref_samples), "mag_gate_norm": float(options.mag_gate_norm),
                "mag_gate_dip": float(options.mag_gate_dip), "mag_gate_samples": float(options.mag_gate_samples)}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
@@ -391,7 +414,95 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
             p[f"S_g_{i}{j}"] = 1.0 if i == j else 0.0
     for axis, v in zip("ned", m_ref):
         p[f"m_ref_{axis}"] = float(v)
+    if options.adapt_preset:
+        adapted = adapted_sigmas(rec, options, al)
+        for name in ("R_sigma", "Q_sigma"):
+            for i, v in enumerate(adapted[name] or (), start=1):
+                if v:
+                    p[f"{name}_{i}"] = float(v)
     return p
+
+
+def _sigmas_used(params: dict) -> dict:
+    """The P0, Q and R sigmas the estimator runs with: the preset's where a parameter is 0."""
+    from fmus.estimator.tunings import tuning_sigmas
+
+    sig = tuning_sigmas(params["tuning"], params["variant"])
+    out = {}
+    for name, preset in (("P0_sigma", sig.P0_sigma), ("Q_sigma", sig.Q_sigma), ("R_sigma", sig.R_sigma)):
+        out[name] = [float(params.get(f"{name}_{i}", 0.0)) or float(v) for i, v in enumerate(preset, start=1)]
+    return out
+
+
+def _adaptation_report(rec: Recording, options: BenchOptions, al: Optional[Alignment]) -> dict:
+    """What :func:`adapted_sigmas` and :func:`sample_counts` made of the options, for summary.json."""
+    h = rec.timing()["period_s"]
+    report: dict = {"sample_counts_from_seconds": {name: {"seconds": seconds, "samples": sample_counts(rec, options)[name]}
+                                                   for name, seconds in DEFAULT_TIMES_S.items()
+                                                   if getattr(options, name) is None},
+                    "adapt_preset": bool(options.adapt_preset)}
+    if options.adapt_preset:
+        a = adapted_sigmas(rec, options, al)
+        report.update({"preset_tuned_on_broad": a["preset"], "rate_scale_of_R": a["rate_scale"],
+                       "R_sigma_scaled": a["R_sigma"] is not None, "still_gyro_arw_rad_sqrt_s": a["gyro_arw"],
+                       "gyro_noise_raised": a["Q_sigma"] is not None, "broad_rate_hz": BROAD_RATE_HZ,
+                       "recording_rate_hz": 1.0 / h})
+    return report
+
+
+def sample_counts(rec: Recording, options: BenchOptions) -> dict:
+    """``mag_dev_samples``, ``rest_samples`` and ``acc_lp_samples`` of a run: the options' counts, or (None)
+    :data:`DEFAULT_TIMES_S` at the recording's period, rounded to whole samples (at least one)."""
+    h = rec.timing()["period_s"]
+    out = {}
+    for name, seconds in DEFAULT_TIMES_S.items():
+        value = getattr(options, name)
+        out[name] = float(value) if value is not None else float(max(round(seconds / h), 1))
+    return out
+
+
+def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment]) -> dict:
+    """How a BROAD-tuned preset (:data:`RECORDING_PRESETS`) is carried to a recording (``adapt_preset``).
+
+    - ``R_sigma``: the preset's three measurement sigmas times ``sqrt(f / f_BROAD)``. A Kalman
+      filter's correction of a random walk of density ``q`` by a measurement of sigma ``R``
+      made ``f`` times a second has the time constant ``R / sqrt(q f)``; the scaling keeps
+      the preset's time constants (as a complementary filter's, such as VQF's, are set in
+      seconds). None at BROAD's rate (within 1e-6), so BROAD runs are unchanged.
+    - ``Q_sigma``: the gyro's noise density raised to the still interval's white noise,
+      ``max(std over the axes) sqrt(h)`` (rad/sqrt(s)), when that is larger than the preset's
+      (``q_noise = density``; FKEq's four quaternion sigmas are half of it): a preset never
+      believes a gyro quieter than the recording shows. None when not larger (BROAD's gyros:
+      at most 1.5e-4 against the presets' 3e-4) or without a still interval.
+
+    Returns
+    -------
+    dict
+        ``R_sigma`` and ``Q_sigma`` (tuples as the FMU's ``R_sigma_*``/``Q_sigma_*``, 0 = the
+        preset's; or None: unchanged), ``rate_scale`` and ``gyro_arw`` (the measured density, or
+        None), and ``preset``: whether the preset is one of :data:`RECORDING_PRESETS`.
+    """
+    from fmus.estimator.tunings import tuning_sigmas
+
+    out = {"preset": options.tuning in RECORDING_PRESETS, "R_sigma": None, "Q_sigma": None, "rate_scale": 1.0,
+           "gyro_arw": None}
+    if not out["preset"]:
+        return out
+    sig = tuning_sigmas(options.tuning, options.variant)
+    h = rec.timing()["period_s"]
+    ratio = 1.0 / (h * BROAD_RATE_HZ)
+    if abs(ratio - 1.0) > 1e-6:
+        out["rate_scale"] = math.sqrt(ratio)
+        out["R_sigma"] = tuple(r * out["rate_scale"] for r in sig.R_sigma)
+    if al is not None and options.q_noise == "density":
+        arw = max(al.still.gyro_std) * math.sqrt(h)
+        out["gyro_arw"] = arw
+        if options.variant == "FKEq":
+            if 0.5 * arw > max(sig.Q_sigma[:4]):
+                out["Q_sigma"] = (0.5 * arw,) * 4
+        elif arw > max(sig.Q_sigma[:3]):
+            out["Q_sigma"] = (arw,) * 3
+    return out
 
 
 def bench_system(recording: Path, parameters: dict, fmu_dir: Optional[Path] = None, source: str = "fmu",
@@ -514,7 +625,9 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
                                              "acc_lp_filter", "mag_ref_samples", "mag_gate_norm", "mag_gate_dip",
-                                             "mag_gate_samples")} | {"gyro_timing": gyro_timing(rec, options)},
+                                             "mag_gate_samples")} | {"gyro_timing": gyro_timing(rec, options)}
+        | _sigmas_used(params),
+        "preset_adapted": _adaptation_report(rec, options, al),
         "alignment": align_report,
         "reference_field": field_report,
         "warnings": field_warnings,
@@ -630,7 +743,8 @@ def run_core(rec: Recording, options: BenchOptions, al: Optional[Alignment] = No
     p = {**parameter_starts(), **estimator_parameters(rec, options, al)}
     for name, values in (("R_sigma", R_sigma), ("Q_sigma", Q_sigma), ("P0_sigma", P0_sigma)):
         for i, v in enumerate(values or (), start=1):
-            p[f"{name}_{i}"] = float(v)
+            if v:  # 0 keeps the run's own (the preset's, or the preset carried to the recording)
+                p[f"{name}_{i}"] = float(v)
     est = estimator_from_parameters(p)
     h = rec.timing()["period_s"]
     n = len(rec)

@@ -539,7 +539,8 @@ def cmd_bench(args) -> int:
     options = BenchOptions(variant=args.variant, measurement=args.measurement, tuning=args.tuning,
                            q_noise=args.q_noise, mag_mode=args.mag_mode, mag_dev_weight=args.mag_dev_weight,
                            mag_dev_samples=args.mag_dev_samples, align=not args.no_align,
-                           record_all=args.record_all, source=args.source, gyro_timing=args.gyro_timing)
+                           record_all=args.record_all, source=args.source, gyro_timing=args.gyro_timing,
+                           adapt_preset=not args.no_adapt_preset)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
     bar: list = []  # (update, close), made at the first sample, when the number of samples is known
 
@@ -563,6 +564,17 @@ def cmd_bench(args) -> int:
         print(f"self-alignment: still interval {al['still_interval_s']:.2f} s, initial angles "
               f"{_fmt(al['initial_euler_deg'], 2)} deg, gyro bias {_fmt(al['gyro_bias_deg_s'], 4)} deg/s, "
               f"field dip {al['field_dip_deg']:.2f} deg")
+    adapted = s.get("preset_adapted", {})
+    if adapted.get("R_sigma_scaled") or adapted.get("gyro_noise_raised"):
+        what = []
+        if adapted["R_sigma_scaled"]:
+            what.append(f"measurement sigmas x {adapted['rate_scale_of_R']:.3g} (sqrt of "
+                        f"{adapted['recording_rate_hz']:.4g} / {adapted['broad_rate_hz']:.4g} Hz)")
+        if adapted["gyro_noise_raised"]:
+            what.append(f"gyro noise {adapted['still_gyro_arw_rad_sqrt_s']:.3g} rad/sqrt(s) (the still interval's, "
+                        "above the preset's)")
+        print(f"preset {s['estimator']['tuning']} (tuned on BROAD) carried to this recording: {'; '.join(what)} "
+              "(--no-adapt-preset: as tuned)")
     field = s.get("reference_field")
     if field:
         src = field["source"]
@@ -788,7 +800,11 @@ def _parser() -> argparse.ArgumentParser:
     bn.add_argument("--mag-dev-weight", type=float, default=defaults.mag_dev_weight,
                     help="vectors: adaptive magnetometer noise for a deviating field (0 = off)")
     bn.add_argument("--mag-dev-samples", type=float, default=defaults.mag_dev_samples,
-                    help="vectors: samples over which that deviation is averaged")
+                    help="vectors: samples over which that deviation is averaged (default: 1.75 s at the "
+                         "recording's rate)")
+    bn.add_argument("--no-adapt-preset", action="store_true",
+                    help="run a BROAD-tuned preset as tuned, without carrying it to the recording's rate and gyro "
+                         "noise")
     bn.add_argument("--no-align", action="store_true",
                     help="start from the recording's reference attitude instead of self-alignment")
     bn.add_argument("--record-all", action="store_true", help="record every estimator output (slower)")

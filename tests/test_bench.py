@@ -14,8 +14,8 @@ from fmus.estimator.alignment import AlignmentError, detect_still_interval, self
 from fmus.player.recording import (G0, Recording, RecordingError, hamilton_product, ours_to_reference_quaternion,
                                    read_broad_mat, read_recording, read_recording_csv, reference_to_ours_quaternion,
                                    write_recording_csv)
-from orchestrator.bench import (BenchError, BenchOptions, align_recording, error_angles, error_rmse,
-                                magnetic_north_check, run_bench, run_core)
+from orchestrator.bench import (BenchError, BenchOptions, adapted_sigmas, align_recording, error_angles, error_rmse,
+                                magnetic_north_check, run_bench, run_core, sample_counts)
 from synthetic_recording import synthesize_recording  # tests/synthetic_recording.py
 
 DEG = math.pi / 180.0
@@ -290,6 +290,23 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert summary["warnings"] == []
     assert (tmp_path / "o" / "attitude_error.png").is_file()
     assert main(["bench", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o2")]) == 1
+    # the same at 40 Hz: the BROAD preset carried to the recording, said on screen and in summary.json
+    slow = write_recording_csv(tmp_path / "slow.csv", synthesize_recording(duration_s=6.0, still_s=2.0,
+                                                                          sample_rate=40.0, seed=11))
+    assert main(["bench", str(slow), "--out", str(tmp_path / "o3"), "--fmu-dir", str(fmu_dir), "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "preset broad (tuned on BROAD) carried to this recording: measurement sigmas x 0.374" in text
+    summary = json.loads((tmp_path / "o3" / "summary.json").read_text())
+    adapted = summary["preset_adapted"]
+    assert adapted["R_sigma_scaled"] and adapted["rate_scale_of_R"] == pytest.approx(math.sqrt(40.0 * 7.0 / 2000.0))
+    assert adapted["sample_counts_from_seconds"]["acc_lp_samples"] == {"seconds": 2.0, "samples": 80.0}
+    assert summary["estimator"]["acc_lp_samples"] == 80.0 and summary["estimator"]["R_sigma"][2] == pytest.approx(
+        0.1 * adapted["rate_scale_of_R"])
+    assert main(["bench", str(slow), "--out", str(tmp_path / "o4"), "--fmu-dir", str(fmu_dir), "--no-plots",
+                 "--no-adapt-preset"]) == 0
+    assert "carried" not in capsys.readouterr().out
+    summary = json.loads((tmp_path / "o4" / "summary.json").read_text())
+    assert summary["estimator"]["R_sigma"] == [0.003, 0.003, 0.1] and summary["preset_adapted"]["adapt_preset"] is False
 
 
 # -- which step a gyro sample drives (gyro_timing) -----------------------------------------------------
@@ -432,6 +449,80 @@ def test_bench_default_stays_within_a_tenth_of_a_degree_of_the_document_filter(c
     print(f"\n{case}: total RMSE bench default {default:.3f} deg, document filter {document:.3f} deg")
     assert document < 0.1  # the comparison is made where the document's filter works
     assert abs(default - document) < 0.1
+
+
+# -- the bench default on a recording at another rate, from a noisier gyro ------------------------------
+def test_default_times_are_seconds_at_the_recordings_rate():
+    """None (the default) of mag_dev_samples, rest_samples and acc_lp_samples is 1.75 s, 0.35 s and 2 s
+    in whole samples of the recording: the counts chosen at BROAD's 285.7 Hz there, the same times at
+    40 Hz; a count given is kept."""
+    broad = synthesize_recording(duration_s=4.0, still_s=2.0, seed=4)
+    slow = synthesize_recording(duration_s=4.0, still_s=2.0, sample_rate=40.0, seed=4)
+    assert sample_counts(broad, BenchOptions()) == {"mag_dev_samples": 500.0, "rest_samples": 100.0,
+                                                    "acc_lp_samples": 571.0}
+    assert sample_counts(slow, BenchOptions()) == {"mag_dev_samples": 70.0, "rest_samples": 14.0,
+                                                   "acc_lp_samples": 80.0}
+    assert sample_counts(slow, BenchOptions(acc_lp_samples=571.0))["acc_lp_samples"] == 571.0
+
+
+def test_a_broad_preset_is_carried_to_another_rate_and_a_noisier_gyro():
+    """adapt_preset (default): a BROAD-tuned preset's R sigmas scaled by sqrt(f / 285.7 Hz) and its gyro
+    noise raised to the still interval's white noise when that is larger; nothing at BROAD's rate with
+    a gyro as quiet as BROAD's, nothing for the document's preset, nothing with adapt_preset off."""
+    from fmus.estimator.tunings import BROAD_R_ACC, BROAD_R_MAG, RECORDED_ARW
+    from orchestrator.bench import estimator_parameters
+
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, sample_rate=40.0, gyro_sigma=5e-3, seed=4)
+    al, _ = align_recording(rec, BenchOptions())
+    a = adapted_sigmas(rec, BenchOptions(), al)
+    scale = math.sqrt(40.0 / (2000.0 / 7.0))
+    assert a["rate_scale"] == pytest.approx(scale, rel=1e-12)
+    assert a["R_sigma"] == pytest.approx((BROAD_R_ACC * scale, BROAD_R_ACC * scale, BROAD_R_MAG * scale), rel=1e-12)
+    arw = max(al.still.gyro_std) * math.sqrt(1.0 / 40.0)
+    assert arw > RECORDED_ARW and a["Q_sigma"] == pytest.approx((arw,) * 3, rel=1e-12)
+    p = estimator_parameters(rec, BenchOptions(), al)
+    assert [p[f"R_sigma_{i}"] for i in (1, 2, 3)] == list(a["R_sigma"])
+    assert [p[f"Q_sigma_{i}"] for i in (1, 2, 3)] == list(a["Q_sigma"]) and "Q_sigma_4" not in p
+    as_tuned = estimator_parameters(rec, BenchOptions(adapt_preset=False), al)
+    assert not any(k.startswith(("R_sigma", "Q_sigma")) for k in as_tuned)
+    document = adapted_sigmas(rec, BenchOptions("FKEqb", "vectors", "document"), al)
+    assert document["R_sigma"] is None and document["Q_sigma"] is None
+    broad = synthesize_recording(duration_s=6.0, still_s=3.0, seed=4)  # 285.7 Hz, gyro 1.7e-3 rad/s: 1e-4 rad/sqrt(s)
+    al, _ = align_recording(broad, BenchOptions())
+    same = adapted_sigmas(broad, BenchOptions(), al)
+    assert same["R_sigma"] is None and same["Q_sigma"] is None and same["rate_scale"] == 1.0
+
+
+@pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
+def test_bench_default_at_20_hz_is_far_better_carried_than_as_tuned(case, rate):
+    """The table's own rate (20 Hz), the document's sensor noise (a gyro four times noisier in density
+    than at BROAD's rate): the bench default carried to the recording (times in seconds, R scaled,
+    the gyro noise from the still interval) has less than half the error of the BROAD preset run as
+    tuned (the counts of BROAD's rate, adapt_preset off): measured 0.16 against 0.76 deg still and
+    0.21 against 0.97 deg turning. (The document's filter, whose noise model is this recording's,
+    reaches 0.05 deg: the BROAD-tuned default still trusts the clean synthetic magnetometer and
+    accelerometer less than it could.)"""
+    import dataclasses
+
+    from fmus.estimator.tunings import CHAPTER6_MU
+
+    m_ref = (16880.0, -6820.0, -14220.0)
+    rec = dataclasses.replace(synthesize_recording(duration_s=60.0, still_s=10.0, rate=rate, sample_rate=20.0,
+                                                   gyro_sigma=CHAPTER6_MU[0], acc_sigma_g=8e-4, mag_sigma_nT=4.0,
+                                                   m_ref_ned_nT=m_ref, seed=5), mag_reference_nT=m_ref)
+
+    def total(options):
+        al, _ = align_recording(rec, options)
+        q = run_core(rec, options, al)
+        return error_rmse(ours_to_reference_quaternion(q, "ENU", "body-to-reference"),
+                          ours_to_reference_quaternion(rec.q_ref, "ENU", "body-to-reference"),
+                          rec.movement)["total_rmse_deg"]
+
+    carried = total(BenchOptions())
+    as_tuned = total(BenchOptions(acc_lp_samples=571.0, mag_dev_samples=500.0, rest_samples=100.0,
+                                  adapt_preset=False))
+    print(f"\n{case} at 20 Hz: total RMSE carried {carried:.3f} deg, as tuned {as_tuned:.3f} deg")
+    assert carried < 0.5 * as_tuned
 
 
 def test_bench_default_is_the_tuned_set_of_the_accuracy_benchmark():

@@ -85,6 +85,9 @@ DEFAULT_TIMES_S = {"mag_dev_samples": GATED_MAG_DEV_SAMPLES / BROAD_RATE_HZ, "re
 #: sensor's noise): carried to another recording by :func:`adapted_sigmas`
 RECORDING_PRESETS = ("recorded", "gated", "broad")
 
+#: the files :func:`run_bench` writes into its folder
+BENCH_OUTPUTS = ("results.csv", "summary.json", "attitude_error.png", "quaternion.png", "bias.png", "residuals.png")
+
 #: what feeds the estimator -> the component's name
 SOURCES = {"table": "recording", "fmu": "player"}
 _SENSOR_UNITS = {"gyro": "rad/s", "acc": "g", "mag": "nT"}
@@ -588,9 +591,13 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     Raises
     ------
     RecordingError, BenchError, CosimError, ParameterError
+        After a replay that failed, ``summary.json`` says so (``status = failed``, ``error``);
+        the files an earlier run left in ``out_dir`` are removed first, so none is taken for this run's.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for name in BENCH_OUTPUTS:  # the folder holds one run: nothing of an earlier one beside ours
+        (out_dir / name).unlink(missing_ok=True)
     start = time.perf_counter()
     rec = read_recording(recording)
     timing = rec.timing()
@@ -606,7 +613,14 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
                                     step=h, order=(SOURCES[options.source], "estimator"))
     prepared = time.perf_counter()
-    result = simulate(system, sim_options, outputs=_recorded_outputs(options), observer=observer)
+    try:
+        result = simulate(system, sim_options, outputs=_recorded_outputs(options), observer=observer)
+    except AirbearingError as exc:
+        failed = {"status": "failed", "error": str(exc), "recording": str(recording), "samples": n, "timing": timing,
+                  "estimator": {k: v for k, v in params.items() if not k.startswith(("S_g_", "b_cal_"))},
+                  "alignment": align_report, "versions": versions()}
+        (out_dir / "summary.json").write_text(json.dumps(json_ready(failed), indent=2) + "\n")
+        raise
     replay_s = time.perf_counter() - prepared
     columns = result.as_dict()
     q_est = np.column_stack([columns[f"estimator.q_hat_{i}"] for i in range(1, 5)])
@@ -614,6 +628,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     for j, c in enumerate("wxyz"):
         columns[f"bench.q_{c}"] = q_rec[:, j]
     summary: dict = {
+        "status": "ok",
         "recording": str(recording),
         "format": rec.meta.get("format", "airbearing CSV"),
         "samples": n,

@@ -307,6 +307,15 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert "carried" not in capsys.readouterr().out
     summary = json.loads((tmp_path / "o4" / "summary.json").read_text())
     assert summary["estimator"]["R_sigma"] == [0.003, 0.003, 0.1] and summary["preset_adapted"]["adapt_preset"] is False
+    assert summary["status"] == "ok"
+    # a run that fails in the same folder: nothing of the earlier run is left to be taken for its results
+    assert main(["bench", str(slow), "--out", str(tmp_path / "o4"), "--fmu-dir", str(fmu_dir), "--no-plots",
+                 "--tuning", "nope"]) == 1
+    assert "tuning = 'nope' is not allowed" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "o4").iterdir()) == ["summary.json"]
+    failed = json.loads((tmp_path / "o4" / "summary.json").read_text())
+    assert failed["status"] == "failed" and "tuning = 'nope'" in failed["error"]
+    assert failed["estimator"]["tuning"] == "nope"
 
 
 # -- which step a gyro sample drives (gyro_timing) -----------------------------------------------------

@@ -152,6 +152,28 @@ def test_csv_errors_name_the_problem(tmp_path):
                  "0,0,0,0,0,0,1,1,0,0,1,0,0,0\n1,0,0,0,0,0,1,1,0,0,1,0,0,0\n")
     with pytest.raises(RecordingError, match=r"needs the header keys 'frame'"):
         read_recording_csv(p)
+    head = "time,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z\n"
+    p.write_text(head + "0,0,0,0,0,0,1,1,0,0\n0.1,0,0\n")
+    with pytest.raises(RecordingError, match=r"bad.csv: line 3 has 3 values where the header names 10 columns"):
+        read_recording_csv(p)
+    p.write_text("# a comment\n" + head + "0,0,0,0,0,0,1,1,0,0\n0.1,0,0,x1,0,0,1,1,0,0\n")
+    with pytest.raises(RecordingError, match=r"line 4, column gyro_z: 'x1' is not a number"):
+        read_recording_csv(p)
+    p.write_text(head + "0,0,0,0,nan,0,1,1,0,0\n0.1,0,0,0,nan,0,1,1,0,0\n")
+    with pytest.raises(RecordingError, match=r"column\(s\) acc_x hold no number"):
+        read_recording_csv(p)
+
+
+def test_csv_magnetometer_in_gauss_and_accelerometer_in_mg(tmp_path):
+    """Units many MEMS parts report in: G and mG (1e5 and 100 nT), mg (1e-3 g)."""
+    p = tmp_path / "units.csv"
+    p.write_text("# acc_unit: mg\n# mag_unit: G\ntime,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z\n"
+                 "0,0,0,0,0,0,-1000,0.2,0,0.4\n0.1,0,0,0,0,0,-1000,0.2,0,0.4\n")
+    rec = read_recording_csv(p)
+    np.testing.assert_allclose(rec.acc[0], (0.0, 0.0, -1.0), rtol=1e-15)
+    np.testing.assert_allclose(rec.mag[0], (20000.0, 0.0, 40000.0), rtol=1e-15)
+    p.write_text(p.read_text().replace("# mag_unit: G", "# mag_unit: mG").replace("0.2,0,0.4", "200,0,400"))
+    np.testing.assert_allclose(read_recording_csv(p).mag[0], (20000.0, 0.0, 40000.0), rtol=1e-15)
 
 
 @pytest.mark.skipif(not BROAD_01.is_file(), reason="BROAD data not present")

@@ -18,7 +18,7 @@ per sample, comma separated, ``nan`` for a missing value::
 
 - ``time`` (s) first, increasing; the sample rate is ``1 / median(diff(time))``.
 - ``gyro_*`` (``gyro_unit`` rad/s or deg/s), ``acc_*`` (``acc_unit`` g or m/s^2, the specific
-  force: up at rest), ``mag_*`` (``mag_unit`` nT or uT), all in the sensor's (body) axes.
+  force: up at rest), ``mag_*`` (``mag_unit`` nT, uT, G or mG), all in the sensor's (body) axes.
 - Optional reference attitude ``q_ref_w, q_ref_x, q_ref_y, q_ref_z`` (named by component, so
   "scalar first or last" is only a matter of column order), a Hamilton unit quaternion;
   ``quaternion: body-to-reference`` means it rotates body vectors into the reference frame
@@ -68,8 +68,8 @@ _S2 = 1.0 / math.sqrt(2.0)
 Q_NED_TO_ENU = (0.0, _S2, _S2, 0.0)
 
 _GYRO_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
-_ACC_UNITS = {"g": 1.0, "m/s^2": 1.0 / G0, "m/s2": 1.0 / G0}
-_MAG_UNITS = {"nT": 1.0, "uT": 1000.0, "\u00b5T": 1000.0, "\u03bcT": 1000.0}
+_ACC_UNITS = {"g": 1.0, "m/s^2": 1.0 / G0, "m/s2": 1.0 / G0, "mg": 1e-3}
+_MAG_UNITS = {"nT": 1.0, "uT": 1000.0, "\u00b5T": 1000.0, "\u03bcT": 1000.0, "G": 1e5, "gauss": 1e5, "mG": 100.0}
 _REQUIRED = ("time", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z", "mag_x", "mag_y", "mag_z")
 _QCOLS = ("q_ref_w", "q_ref_x", "q_ref_y", "q_ref_z")
 
@@ -228,6 +228,24 @@ def _header(path: Path) -> tuple[dict, list[str], int]:
     raise RecordingError(f"{path}: no header line of column names")
 
 
+def _first_bad_row(path: Path, skip: int, columns: list) -> Optional[str]:
+    """Where a data row the numeric reader refused is wrong: its line number in the file and why (or None)."""
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for number, line in enumerate(f, start=1):
+            if number <= skip or not line.strip() or line.lstrip().startswith("#"):
+                continue
+            values = line.split("#", 1)[0].strip().split(",")
+            if len(values) != len(columns):
+                return (f"line {number} has {len(values)} values where the header names {len(columns)} columns; "
+                        "every row needs one value per column (nan for a missing one)")
+            for name, value in zip(columns, values):
+                try:
+                    float(value)
+                except ValueError:
+                    return f"line {number}, column {name}: {value.strip()!r} is not a number (nan for a missing value)"
+    return None
+
+
 def read_recording_csv(path: Union[str, Path]) -> Recording:
     """Read a recording in the project's CSV format (module docstring).
 
@@ -255,12 +273,16 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=skip, comments="#", ndmin=2)
     except ValueError as exc:
-        raise RecordingError(f"{path}: {exc}") from None
+        raise RecordingError(f"{path}: {_first_bad_row(path, skip, columns) or exc}") from None
     if data.shape[1] != len(columns):
         raise RecordingError(f"{path}: {data.shape[1]} values per row for {len(columns)} column names")
     col = {c: data[:, j] for j, c in enumerate(columns)}
     if len(data) < 2:
         raise RecordingError(f"{path}: fewer than two samples")
+    empty = [c for c in _REQUIRED if not np.any(np.isfinite(col[c]))]
+    if empty:
+        raise RecordingError(f"{path}: column(s) {', '.join(empty)} hold no number (nan in every row): "
+                             "a recording needs all three sensors")
     t = col["time"]
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
         raise RecordingError(f"{path}: time must be finite and strictly increasing")

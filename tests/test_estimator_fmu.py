@@ -263,13 +263,42 @@ def read_reference(name: str):
     return meta["parameters"], meta["step"], {h: body[:, i] for i, h in enumerate(head)}
 
 
+#: the names of the reference's columns the core loop gives, in its order
+_LOOP_REALS = _OUTPUTS + ["res_acc_x", "res_acc_y", "res_acc_z", "res_mag_x", "res_mag_y", "res_mag_z", "res_heading"]
+
+
+def core_loop_outputs(name: str) -> tuple[list, list]:
+    """The core's public loop (update, read, propagate) over a reference's inputs, on this machine:
+    per sample the floats of :data:`_LOOP_REALS` and the three counters."""
+    from fmus.estimator.slave import estimator_from_parameters, parameter_starts
+
+    parameters, h, cols = read_reference(name)
+    est = estimator_from_parameters({**parameter_starts(), **parameters})
+    nan3 = (math.nan,) * 3
+    reals, counters = [], []
+    for k in range(len(cols["time"])):
+        row = {c: float(v[k]) for c, v in cols.items()}
+        s = Sample(tuple(row[f"gyro_{a}"] for a in "xyz"),
+                   tuple(row[f"meas_{a}"] for a in ("phi", "theta", "psi")) if parameters.get(
+                       "measurement", "euler") == "euler" else nan3,
+                   tuple(row[f"acc_{a}"] for a in "xyz"), tuple(row[f"mag_{a}"] for a in "xyz"))
+        out = est.update(s, row["time"])
+        reals.append([*out.q, *out.euler, *out.w_hat, *out.b, *out.sigma, *out.residual, *out.vector_residual,
+                      out.heading_residual])
+        counters.append([out.skipped_updates, out.held_gyro_samples, 0 if out.update_made else 1])
+        est.propagate(h, row["time"])
+    return reals, counters
+
+
 @pytest.mark.parametrize("name", _REFERENCES)
-def test_feedthrough_fmu_reproduces_the_old_timing_bit_for_bit(make_instance, name):
-    """Inputs of t_k set, outputs read (x(t_k|t_k)), doStep: every output equals the old run's, bit for bit.
+def test_feedthrough_fmu_is_the_core_loop_bit_for_bit(make_instance, name):
+    """Inputs of t_k set, outputs read (x(t_k|t_k)), doStep: every output equals the core loop's on
+    the same machine, bit for bit (and the core loop is the old run's: the next test).
 
     Some samples are read twice with other inputs first (the prior is kept), some not read before the
     step (the step makes the update)."""
     parameters, h, cols = read_reference(name)
+    loop_reals, loop_counters = core_loop_outputs(name)
     inputs = [n for n in ("gyro_x", "gyro_y", "gyro_z", "meas_phi", "meas_theta", "meas_psi", "acc_x", "acc_y",
                           "acc_z", "mag_x", "mag_y", "mag_z") if np.isfinite(cols[n]).all()]
     inst = make_instance()
@@ -286,34 +315,29 @@ def test_feedthrough_fmu_reproduces_the_old_timing_bit_for_bit(make_instance, na
         inst.fmu.setReal(vr_in, [float(cols[c][k]) for c in inputs])
         if k % 5 != 2:
             got = inst.reals(reals)
-            want = [float(cols[c][k]) for c in reals]
+            want = loop_reals[k]
             assert got == want, f"{name}: t = {t}: " + ", ".join(
                 f"{c} {g!r} != {w!r}" for c, g, w in zip(reals, got, want) if g != w)
-            assert inst.integers(_COUNTERS) == [int(cols[c][k]) for c in _COUNTERS]
+            assert inst.integers(_COUNTERS) == loop_counters[k] == [int(cols[c][k]) for c in _COUNTERS]
         inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
 
 @pytest.mark.parametrize("name", _REFERENCES)
-def test_core_loop_reproduces_the_old_timing_bit_for_bit(name):
-    """The core's public loop (update, read, propagate) over the same inputs: the old run's estimate."""
-    from fmus.estimator.slave import estimator_from_parameters, parameter_starts
+def test_core_loop_reproduces_the_old_timing(name):
+    """The core's public loop over the same inputs: the old run's estimate, its counters exactly and its
+    floats to rounding (rtol 1e-12, atol 1e-15).
 
-    parameters, h, cols = read_reference(name)
-    est = estimator_from_parameters({**parameter_starts(), **parameters})
-    nan3 = (math.nan,) * 3
-    for k in range(len(cols["time"])):
-        row = {c: float(v[k]) for c, v in cols.items()}
-        s = Sample(tuple(row[f"gyro_{a}"] for a in "xyz"),
-                   tuple(row[f"meas_{a}"] for a in ("phi", "theta", "psi")) if parameters.get(
-                       "measurement", "euler") == "euler" else nan3,
-                   tuple(row[f"acc_{a}"] for a in "xyz"), tuple(row[f"mag_{a}"] for a in "xyz"))
-        out = est.update(s, row["time"])
-        got = [*out.q, *out.euler, *out.w_hat, *out.b, *out.sigma, *out.residual, *out.vector_residual,
-               out.heading_residual, out.skipped_updates, out.held_gyro_samples, 0 if out.update_made else 1]
-        names = _OUTPUTS + ["res_acc_x", "res_acc_y", "res_acc_z", "res_mag_x", "res_mag_y", "res_mag_z",
-                            "res_heading"] + _COUNTERS
-        assert got == [row[c] for c in names], f"{name}: t = {row['time']}"
-        est.propagate(h, row["time"])
+    The references were recorded on another machine: the 7x7 and 4x4 products go through OpenBLAS,
+    whose kernels (chosen for the CPU) round differently, so bit for bit holds on one machine only
+    (the test above). Measured on an AMD EPYC against the recording machine: FKEq and BROAD 01
+    bit-identical; FKEqb, vectors, accmag differ in 192-1489 of their values, by at most 1.2e-22
+    absolute on a bias of 7e-8 rad/s (1.8e-15 relative) and 4.4e-16 on a residual; a change of the
+    timing shows at 1e-6 and more."""
+    _, _, cols = read_reference(name)
+    loop_reals, loop_counters = core_loop_outputs(name)
+    want = np.column_stack([cols[c] for c in _LOOP_REALS])
+    np.testing.assert_allclose(np.array(loop_reals), want, rtol=1e-12, atol=1e-15, err_msg=name)
+    assert loop_counters == np.column_stack([cols[c] for c in _COUNTERS]).astype(int).tolist()
 
 
 @pytest.mark.parametrize("variant", ["FKEq", "MEKF"])

@@ -144,6 +144,8 @@ def ecos(tmp_path_factory) -> Path:
         import ecospy
     except ImportError:
         pytest.skip("ecospy is not installed (pip install ecospy): no Ecos command-line tool")
+    except OSError as exc:  # the wheel's library loads libtbb at import (a machine without Debian's libtbb12)
+        pytest.skip(f"ecospy does not load ({exc}): apt-get install libtbb12")
     binary = Path(ecospy.__file__).parent / "binaries" / "ecos"
     if not binary.is_file():
         pytest.skip(f"the ecospy wheel has no Linux ecos binary at {binary}")

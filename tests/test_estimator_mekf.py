@@ -551,3 +551,38 @@ def test_disturbance_gate_keeps_its_count_in_the_state():
 def test_bad_mag_gate_is_refused(name, value):
     with pytest.raises(ParameterError, match=name):
         FilterConfig.from_tuning("MEKF", "recorded", **{name: value})
+
+
+# -- the same filter as the one recorded before the speed rewrite (tests/mekf_reference.py) -----------------
+@pytest.fixture(scope="module")
+def mekf_reference():
+    from mekf_reference import read
+
+    return read()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", __import__("mekf_reference").CASES)
+def test_mekf_reproduces_the_recorded_runs(mekf_reference, name):
+    """The MEKF of today against its runs recorded before the speed rewrite (issue #19 point 5): the
+    same arithmetic in another order, so rounding only. Over the whole run (56 940 BROAD samples, or
+    20 000 Euler samples) every recorded quaternion component within 1e-9, every bias component within
+    1e-12 rad/s, the final P within 1e-9 of its largest diagonal element (relative), and the same count
+    of rest updates (a decision that rounding moved would show as a larger jump). Rounding alone gives a
+    few 1e-13 in the quaternion and 1e-16 rad/s in the bias (printed); a change of the filter's
+    arithmetic (a wrong sign, a term left out) gives 1e-6 or more."""
+    from mekf_reference import BROAD_01, BROAD_CASES, run_case
+
+    if name in BROAD_CASES and not BROAD_01.is_file():
+        pytest.skip("BROAD data not present")
+    ref = mekf_reference[name]
+    q, b, P, rest = run_case(name)
+    assert len(q) == ref["samples"]
+    dq = np.abs(q[ref["k"]] - ref["q"]).max()
+    db = np.abs(b[ref["k"]] - ref["b"]).max()
+    dP = np.abs(P - ref["P"]).max() / np.diagonal(ref["P"]).max()
+    print(f"\n{name}: max |dq| {dq:.2e}, max |db| {db:.2e} rad/s, max |dP| / max P_ii {dP:.2e}")
+    assert dq < 1e-9
+    assert db < 1e-12
+    assert dP < 1e-9
+    assert rest == ref["rest_updates"]

@@ -89,25 +89,35 @@ Measurements (analytic Jacobians, tested against finite differences)
 Update (Joseph form) ``K = P H^T S^-1``, ``dx = K r``, ``P <- (I - K H) P (I - K H)^T + K R K^T``,
 then the reset. ``S`` 3x3 by cofactors, 4x4 by Cholesky, 6x6 by LAPACK; one that is not
 positive definite raises :class:`fmus.estimator.ekf.CovarianceError`.
+
+Arithmetic (issue #19 point 5: each small numpy call costs about a microsecond, so they are
+few): ``P H^T``, ``S``, ``K``, ``dx`` and the reset's rows in Python floats, using the structure
+of ``H`` (cross products for the vector rows); the Joseph update with the reset folded in as one
+product ``[T - L H, L] blockdiag(P, R) [T - L H, L]^T`` (``L = T K``); the propagation as
+``Phi P Phi^T + Qd`` with ``Phi``'s first three rows written into a buffer. The same filter as
+before that rewrite to rounding (``tests/mekf_reference.py``).
 """
 
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
 from ..attitude import euler123_to_quaternion, wrap_angle
 from ..errors import ParameterError, require_finite
-from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, VectorModel, _inverse_spd3, _inverse_spd4,
-                  _when, rotate, rotation_terms)
+from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, VectorModel, _inverse_spd4, _when, rotate,
+                  rotation_terms)
 from .measurements import _azimuth, _direction_terms, euler_measurement_and_jacobian
 
 __all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma", "butterworth_coefficients"]
 
 #: gyro-bias models of the MEKF
 BIAS_MODELS = ("walk", "markov")
-_I6 = np.eye(6)
+_dot = np.dot
+_fromiter = np.fromiter
+_ONES36 = np.ones(36)
 #: the magnetometer's variance while the disturbance gate rejects it (rad^2): its gain vanishes
 _REJECTED_VARIANCE = 1e12
 
@@ -198,8 +208,8 @@ class MultiplicativeFilter(EstimateAccess):
         self._S = tuple(x for row in config.S_g for x in row)
         s = config.P0_sigma
         self.P = np.diag(np.square(np.array((s[0], s[1], s[2], s[4], s[5], s[6]))))
-        self._R = np.diag(np.square(np.array(config.R_sigma)))
-        self._R_diag = np.square(np.array(config.R_sigma))
+        self._R_diag_floats = tuple(float(x) * float(x) for x in config.R_sigma)
+        self._buffers: dict = {}  # blockdiag(P, R) of the Joseph product, [P; -G^T] of the short form, by m
         qv = np.square(np.array(config.Q_sigma))
         self._qg, self._qb = float(qv[0]), float(qv[3])  # isotropic (the first of each three)
         self._qg3, self._qb3 = qv[:3], qv[3:]
@@ -304,16 +314,14 @@ class MultiplicativeFilter(EstimateAccess):
         self._q = rotate(self._q, *terms)
         if self._strapdown:
             self._q_gyro = rotate(self._q_gyro, *terms)
-        A, M = _rotation_terms(wx, wy, wz, dt)
-        Phi, Qd, beta = self._propagation_buffers(dt)
-        Phi[:3, :3] = A
-        Phi[:3, 3:] = -M
+        Phi, top, Qd, beta = self._propagation_buffers(dt)
+        # Phi = [[A, -M], [0, beta I]]: its first three rows from floats, the last three fixed for this dt
+        top[...] = _transition_rows(wx, wy, wz, dt)
         if self._markov:
             b0 = self._b0
             b = self._b
             self._b = [b0[0] + (b[0] - b0[0]) * beta, b0[1] + (b[1] - b0[1]) * beta, b0[2] + (b[2] - b0[2]) * beta]
-        dot = np.dot
-        P = dot(dot(Phi, self.P), Phi.T) + Qd
+        P = _dot(_dot(Phi, self.P), Phi.T) + Qd
         if self._scale_var > 0.0:  # gyro scale-factor error: angle noise growing with the rate
             v = self._scale_var * (wx * wx + wy * wy + wz * wz) * (dt * dt if not self._density else dt)
             P[0, 0] += v
@@ -323,10 +331,12 @@ class MultiplicativeFilter(EstimateAccess):
         self._check_covariance(t, "propagation")
 
     def _propagation_buffers(self, dt: float):
+        """``(Phi, top, Qd, beta)`` for ``dt``: ``Phi`` (6x6; its last three rows ``[0, beta I]`` set), a flat
+        view of its first three rows (18), ``Qd`` (6x6) and ``beta``."""
         cached_dt, buffers = self._Qd_cache
         if cached_dt != dt:
-            Phi = np.zeros((6, 6))
             beta = math.exp(-dt / self._tau) if self._markov else 1.0
+            Phi = np.zeros((6, 6))
             Phi[3:, 3:] = np.eye(3) * beta
             qg, qb = self._qg3, self._qb3
             Qd = np.zeros((6, 6))
@@ -340,7 +350,7 @@ class MultiplicativeFilter(EstimateAccess):
                 for i in range(3):
                     Qd[i, i] = qg[i]
                     Qd[i + 3, i + 3] = qb[i]
-            buffers = (Phi, Qd, beta)
+            buffers = (Phi, Phi.reshape(-1)[:18], Qd, beta)
             self._Qd_cache = (dt, buffers)
         return buffers
 
@@ -352,20 +362,33 @@ class MultiplicativeFilter(EstimateAccess):
         self._rate_avg = avg
         if not (avg < self._rest_rate and rate < self._rest_rate and self._acc_at_rest):
             return False
-        # the corrected rate w = S w_g - b = w_true + db + n, w_true = 0: y = w, h = db, H = [0, I]
-        P = self.P
-        PHt = P[:, 3:]
-        S = P[3:, 3:] + np.eye(3) * self._rest_R
-        Sinv, ok = _inverse_spd3(S)
-        if not ok:
+        # the corrected rate w = S w_g - b = w_true + db + n, w_true = 0: y = w, h = db, H = [0, I]; P H^T = P[:, 3:]
+        R = self._rest_R
+        p = self.P.tolist()
+        p3, p4, p5 = p[3], p[4], p[5]
+        inverse = _inverse_sym3(p3[3] + R, p3[4], p3[5], p4[4] + R, p4[5], p5[5] + R)
+        if inverse is None:
             return False
-        K = np.dot(PHt, Sinv)
-        r = np.array((wx, wy, wz))
-        dx = np.dot(K, r).tolist()
-        I_KH = np.eye(6)
-        I_KH[:, 3:] -= K
-        self.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(K * self._rest_R, K.T)
-        self._apply(dx)
+        A, B, C, D, E, F = inverse
+        K = []
+        dx = []
+        for row in p:
+            g1, g2, g3 = row[3], row[4], row[5]
+            k = (g1 * A + g2 * B + g3 * C, g1 * B + g2 * D + g3 * E, g1 * C + g2 * E + g3 * F)
+            K.append(k)
+            dx.append(k[0] * wx + k[1] * wy + k[2] * wz)
+        # Joseph form with the reset folded in: (T - L H) P (T - L H)^T + L R L^T, L = T K, H = [0, I]
+        hx, hy, hz = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+        L0, L1, L2 = _reset_rows(K, hx, hy, hz)
+        (k30, k31, k32), (k40, k41, k42), (k50, k51, k52) = K[3], K[4], K[5]
+        Ab = _fromiter((1.0, hz, -hy, -L0[0], -L0[1], -L0[2], *L0,
+                        -hz, 1.0, hx, -L1[0], -L1[1], -L1[2], *L1,
+                        hy, -hx, 1.0, -L2[0], -L2[1], -L2[2], *L2,
+                        0.0, 0.0, 0.0, 1.0 - k30, -k31, -k32, k30, k31, k32,
+                        0.0, 0.0, 0.0, -k40, 1.0 - k41, -k42, k40, k41, k42,
+                        0.0, 0.0, 0.0, -k50, -k51, 1.0 - k52, k50, k51, k52), float, 54).reshape(6, 9)
+        self.P = self._joseph_product(Ab, (R, R, R))
+        self._apply(dx, reset_covariance=False)
         self.rest_updates += 1
         return True
 
@@ -386,19 +409,38 @@ class MultiplicativeFilter(EstimateAccess):
         angles, Hl = euler_measurement_and_jacobian(q)
         res = (wrap_angle(float(y[0]) - angles[0]), wrap_angle(float(y[1]) - angles[1]),
                wrap_angle(float(y[2]) - angles[2]))
-        Ht = 0.5 * np.dot(np.array(Hl), _xi(q))
-        P = self.P
-        PHt = np.dot(P[:, :3], Ht.T)
-        S = np.dot(Ht, PHt[:3]) + self._R
-        Sinv, ok = _inverse_spd3(S)
-        if not ok:
-            raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R = {S.tolist()} "
-                                  "is not positive definite")
-        K = np.dot(PHt, Sinv)
-        r = np.array(res)
-        self._correct(K, Ht, r, self._R_diag, t)
+        # H_t = 0.5 H_q Xi(q) (3x3), in floats
+        e1, e2, e3, eta = q
+        Ht = []
+        for h0, h1, h2, h3 in Hl:
+            Ht.append((0.5 * (h0 * eta + h1 * e3 - h2 * e2 - h3 * e1), 0.5 * (h1 * eta + h2 * e1 - h0 * e3 - h3 * e2),
+                       0.5 * (h0 * e2 - h1 * e1 + h2 * eta - h3 * e3)))
+        (h11, h12, h13), (h21, h22, h23), (h31, h32, h33) = Ht
+        G = []  # P H^T (6x3)
+        for row in self.P.tolist():
+            x, y, z = row[0], row[1], row[2]
+            G.append((h11 * x + h12 * y + h13 * z, h21 * x + h22 * y + h23 * z, h31 * x + h32 * y + h33 * z))
+        (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = G[0], G[1], G[2]
+        r1, r2, r3 = self._R_diag_floats
+        s11 = h11 * x1 + h12 * x2 + h13 * x3 + r1
+        s12 = h11 * y1 + h12 * y2 + h13 * y3
+        s13 = h11 * z1 + h12 * z2 + h13 * z3
+        s22 = h21 * y1 + h22 * y2 + h23 * y3 + r2
+        s23 = h21 * z1 + h22 * z2 + h23 * z3
+        s33 = h31 * z1 + h32 * z2 + h33 * z3 + r3
+        inverse = _inverse_sym3(s11, s12, s13, s22, s23, s33)
+        if inverse is None:
+            S = [[s11, s12, s13], [s12, s22, s23], [s13, s23, s33]]
+            raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R = {S} is not positive definite")
+        A, B, C, D, E, F = inverse
+        K = []
+        for g1, g2, g3 in G:
+            K.append((g1 * A + g2 * B + g3 * C, g1 * B + g2 * D + g3 * E, g1 * C + g2 * E + g3 * F))
+        self._correct(K, Ht, res, self._R_diag_floats, t, _euler_lh(Ht))
         self.residual = res
-        self.nis = float(np.dot(r, np.dot(Sinv, r)))
+        u1, u2, u3 = res
+        self.nis = (u1 * (A * u1 + B * u2 + C * u3) + u2 * (B * u1 + D * u2 + E * u3)
+                    + u3 * (C * u1 + E * u2 + F * u3))
         return res
 
     def update_vectors_sample(self, f_body, m_body, t: float | None = None) -> bool:
@@ -487,47 +529,66 @@ class MultiplicativeFilter(EstimateAccess):
             if disturbed:
                 rm = _REJECTED_VARIANCE
         a1, a2, a3 = ha
+        p = self.P.tolist()
         if self._heading_only:
-            # rows: [(C r1) x] (3) and the down axis C d = -C r1 (1)
-            H = np.array(((0.0, -a3, a2), (a3, 0.0, -a1), (-a2, a1, 0.0), (-a1, -a2, -a3)))
+            # H_t rows: [(C r1) x] (3) and the down axis C d = -C r1 (1); P H^T row by row: a x p_i, -a.p_i
+            G = []
+            for row in p:
+                x, y, z = row[0], row[1], row[2]
+                G.append((a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z)))
+            G0, G1, G2 = G[0], G[1], G[2]
+            # S = H_t (P H^T)[:3] + R, lower triangle, column by column
+            x, y, z = G0[0], G1[0], G2[0]
+            s11, s21, s31, s41 = a2 * z - a3 * y + ra, a3 * x - a1 * z, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z)
+            x, y, z = G0[1], G1[1], G2[1]
+            s22, s32, s42 = a3 * x - a1 * z + ra, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z)
+            x, y, z = G0[2], G1[2], G2[2]
+            s33, s43 = a1 * y - a2 * x + ra, -(a1 * x + a2 * y + a3 * z)
+            x, y, z = G0[3], G1[3], G2[3]
+            s44 = -(a1 * x + a2 * y + a3 * z) + rm
             r = ya + (psi_res,)
-            Rd = np.array((ra, ra, ra, rm))
-        else:
-            b1, b2, b3 = hm
-            H = np.array(((0.0, -a3, a2), (a3, 0.0, -a1), (-a2, a1, 0.0),
-                          (0.0, -b3, b2), (b3, 0.0, -b1), (-b2, b1, 0.0)))
-            r = ya + ym
-            Rd = np.array((ra, ra, ra, rm, rm, rm))
-        P = self.P
-        PHt = np.dot(P[:, :3], H.T)
-        S = np.dot(H, PHt[:3])
-        rv = np.array(r)
-        if self._heading_only:
-            Sl = S.tolist()
-            for i in range(4):
-                Sl[i][i] += Rd[i]
-            inverse = _inverse_spd4(Sl, r)
+            inverse = _inverse_spd4(((s11, s21, s31, s41), (s21, s22, s32, s42), (s31, s32, s33, s43),
+                                     (s41, s42, s43, s44)), r)
             if inverse is None:
                 raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
-            Sinv = np.array(inverse[0]).reshape(4, 4)
+            i11, i12, i13, i14, _, i22, i23, i24, _, _, i33, i34, _, _, _, i44 = inverse[0]
             self.nis = inverse[1]
+            K = []
+            for g1, g2, g3, g4 in G:
+                K.append([g1 * i11 + g2 * i12 + g3 * i13 + g4 * i14, g1 * i12 + g2 * i22 + g3 * i23 + g4 * i24,
+                          g1 * i13 + g2 * i23 + g3 * i33 + g4 * i34, g1 * i14 + g2 * i24 + g3 * i34 + g4 * i44])
+            if self._decoupled:
+                # the heading residual turns the estimate about the vertical only, and leaves the bias
+                along = -a1 * K[0][3] - a2 * K[1][3] - a3 * K[2][3]
+                K[0][3], K[1][3], K[2][3] = -a1 * along, -a2 * along, -a3 * along
+                K[3][3] = K[4][3] = K[5][3] = 0.0
+            Ht = ((0.0, -a3, a2), (a3, 0.0, -a1), (-a2, a1, 0.0), (-a1, -a2, -a3))
+            self._correct(K, Ht, r, (ra, ra, ra, rm), t, _heading_lh(a1, a2, a3))
         else:
-            S += np.diag(Rd)
+            b1, b2, b3 = hm
+            G = []
+            for row in p:
+                x, y, z = row[0], row[1], row[2]
+                G.append((a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, b2 * z - b3 * y, b3 * x - b1 * z,
+                          b1 * y - b2 * x))
+            G0, G1, G2 = G[0], G[1], G[2]
+            S = []
+            for x, y, z in zip(G0, G1, G2):  # the columns of (P H^T)[:3]: S's columns
+                S.append((a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, b2 * z - b3 * y, b3 * x - b1 * z,
+                          b1 * y - b2 * x))
+            S = np.array(S).T + np.diag((ra, ra, ra, rm, rm, rm))
             try:
                 Sinv = np.linalg.inv(S)
             except np.linalg.LinAlgError:
                 Sinv = None
             if Sinv is None or not (math.isfinite(Sinv.sum()) and min(Sinv.diagonal().tolist()) > 0.0):
                 raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
-            self.nis = float(np.dot(rv, np.dot(Sinv, rv)))
-        K = np.dot(PHt, Sinv)
-        if self._heading_only and self._decoupled:
-            # the heading residual turns the estimate about the vertical only, and leaves the bias
-            k = K[:3, 3]
-            along = -a1 * k[0] - a2 * k[1] - a3 * k[2]
-            K[:3, 3] = (-a1 * along, -a2 * along, -a3 * along)
-            K[3:, 3] = 0.0
-        self._correct(K, H, rv, Rd, t)
+            r = ya + ym
+            rv = np.array(r)
+            self.nis = float(_dot(rv, _dot(Sinv, rv)))
+            K = _dot(np.array(G), Sinv).tolist()
+            Ht = ((0.0, -a3, a2), (a3, 0.0, -a1), (-a2, a1, 0.0), (0.0, -b3, b2), (b3, 0.0, -b1), (-b2, b1, 0.0))
+            self._correct(K, Ht, r, (ra, ra, ra, rm, rm, rm), t, _full_lh(a1, a2, a3, b1, b2, b3))
         self._residual_args = (q0, (fx, fy, fz), (mx, my, mz), self.vectors.m_ref)
         self.vector_residual = ya + ym
         self.heading_residual = psi_res
@@ -559,30 +620,73 @@ class MultiplicativeFilter(EstimateAccess):
         self.mag_disturbed = True
         return True
 
-    def _correct(self, K: np.ndarray, H_t: np.ndarray, r: np.ndarray, R_diag: np.ndarray, t) -> None:
-        """Joseph-form covariance update (``H = [H_t, 0]``) with the reset folded in, then the reset of the estimate.
+    def _correct(self, K: list, Ht, r, R_diag, t, lh) -> None:
+        """Covariance update (``H = [H_t, 0]``, ``m`` rows) with the reset folded in, then the reset of the estimate.
 
-        ``P+ = (T A) P (T A)^T + (T K) R (T K)^T`` with ``A = I - K H`` and the reset Jacobian
-        ``T = blockdiag(I - [dtheta/2 x], I)`` (:meth:`_apply`), which changes the first three rows only.
+        ``K`` the gain (6 rows of ``m`` floats), ``Ht`` the rows of ``H_t`` (``m`` of 3 floats), ``r``
+        the residual, ``R_diag`` the diagonal of ``R``, ``lh`` the function that gives the rows of
+        ``L H_t`` for the rows of ``L``. With the reset Jacobian ``T = blockdiag(I - [dtheta/2 x], I)``
+        (:meth:`_apply`) and ``L = T K`` (``T`` changes the first three rows only), the Joseph form
+        ``T [(I - K H) P (I - K H)^T + K R K^T] T^T = (T - L H) P (T - L H)^T + L R L^T`` is one
+        product (:meth:`_joseph_product`; valid for any gain, the decoupled heading's too); the short
+        form ``T (P - K H P) T^T = [T, L] [P; -H_t P[:3]] T^T``, with ``H P`` from the rows of ``P``
+        (after a suboptimal gain the short form's ``P`` is not symmetric: its rows are what it updates).
         """
-        dot = np.dot
-        P = self.P
-        dx = dot(K, r).tolist()
-        T3 = _reset_jacobian(dx)
-        if self._joseph:
-            A = _I6.copy()
-            A[:, :3] -= dot(K, H_t)
-            A[:3] = dot(T3, A[:3])
-            TK = K.copy()
-            TK[:3] = dot(T3, K[:3])
-            self.P = dot(dot(A, P), A.T) + dot(TK * R_diag, TK.T)
+        m = len(r)
+        if m == 4:
+            r1, r2, r3, r4 = r
+            dx = [k1 * r1 + k2 * r2 + k3 * r3 + k4 * r4 for k1, k2, k3, k4 in K]
+        elif m == 3:
+            r1, r2, r3 = r
+            dx = [k1 * r1 + k2 * r2 + k3 * r3 for k1, k2, k3 in K]
         else:
-            P = P - dot(K, dot(H_t, P[:3]))
-            P[:3] = dot(T3, P[:3])
-            P[:, :3] = dot(P[:, :3], T3.T)
-            self.P = P
+            dx = [sum(map(operator.mul, k, r)) for k in K]
+        hx, hy, hz = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+        L = _reset_rows(K, hx, hy, hz) + (K[3], K[4], K[5])
+        if self._joseph:
+            (c0, c1, c2), (d0, d1, d2), (e0, e1, e2), u, v, w = lh(L)
+            L0, L1, L2, L3, L4, L5 = L
+            Ab = _fromiter((1.0 - c0, hz - c1, -hy - c2, 0.0, 0.0, 0.0, *L0,
+                            -hz - d0, 1.0 - d1, hx - d2, 0.0, 0.0, 0.0, *L1,
+                            hy - e0, -hx - e1, 1.0 - e2, 0.0, 0.0, 0.0, *L2,
+                            -u[0], -u[1], -u[2], 1.0, 0.0, 0.0, *L3,
+                            -v[0], -v[1], -v[2], 0.0, 1.0, 0.0, *L4,
+                            -w[0], -w[1], -w[2], 0.0, 0.0, 1.0, *L5), float, 6 * (6 + m)).reshape(6, 6 + m)
+            self.P = self._joseph_product(Ab, R_diag)
+        else:
+            L0, L1, L2, L3, L4, L5 = L
+            B = _fromiter((1.0, hz, -hy, 0.0, 0.0, 0.0, *L0, -hz, 1.0, hx, 0.0, 0.0, 0.0, *L1,
+                           hy, -hx, 1.0, 0.0, 0.0, 0.0, *L2, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, *L3,
+                           0.0, 0.0, 0.0, 0.0, 1.0, 0.0, *L4, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, *L5),
+                          float, 6 * (6 + m)).reshape(6, 6 + m)
+            Y, Yp, Yh = self._short_buffers(m)
+            P = self.P
+            Yp[...] = P
+            _dot(_fromiter([-x for h in Ht for x in h], float, 3 * m).reshape(m, 3), P[:3], out=Yh)
+            self.P = _dot(_dot(B, Y), B[:, :6].T)
         self._apply(dx, t, reset_covariance=False)
         self._check_covariance(t, "measurement update")
+
+    def _joseph_product(self, Ab: np.ndarray, R_diag) -> np.ndarray:
+        """``[A, L] blockdiag(P, R) [A, L]^T = A P A^T + L R L^T`` (``R`` diagonal): one product."""
+        m = len(R_diag)
+        buffers = self._buffers.get(m)
+        if buffers is None:
+            Z = np.zeros((6 + m, 6 + m))
+            # Z, its P block and its R diagonal (views)
+            buffers = self._buffers[m] = (Z, Z[:6, :6], Z.reshape(-1)[(6 + m) * 6 + 6::7 + m])
+        Z, Zp, Zr = buffers
+        Zp[...] = self.P
+        Zr[...] = R_diag
+        return _dot(_dot(Ab, Z), Ab.T)
+
+    def _short_buffers(self, m: int) -> tuple:
+        """``Y = [P; -H_t P[:3]]`` ((6 + m) x 6) of the short form, and its two blocks (views)."""
+        buffers = self._buffers.get(-m)
+        if buffers is None:
+            Y = np.zeros((6 + m, 6))
+            buffers = self._buffers[-m] = (Y, Y[:6], Y[6:])
+        return buffers
 
     def _apply(self, dx: list, t=None, reset_covariance: bool = True) -> None:
         """``q <- dq(dtheta) (x) q``, ``b <- b + db``, and (unless made by the caller) the covariance
@@ -610,11 +714,11 @@ class MultiplicativeFilter(EstimateAccess):
         if reset_covariance:
             T = np.eye(6)
             T[:3, :3] = _reset_jacobian(dx)
-            self.P = np.dot(np.dot(T, self.P), T.T)
+            self.P = _dot(_dot(T, self.P), T.T)
 
     def _check_covariance(self, t, where: str) -> None:
         P = self.P
-        if not math.isfinite(P.sum()):
+        if not math.isfinite(P.ravel().dot(_ONES36)):  # the sum of the elements: not finite if one is not
             raise CovarianceError(f"{_when(t)}the covariance is not finite after the {where}")
         d = P.diagonal().tolist()
         low = min(d)
@@ -662,13 +766,81 @@ def _reset_jacobian(dx) -> np.ndarray:
     return np.array(((1.0, hz, -hy), (-hz, 1.0, hx), (hy, -hx, 1.0)))
 
 
+def _reset_rows(K, hx: float, hy: float, hz: float) -> tuple:
+    """The first three rows of ``T K``, ``T = I - [h x]`` (``h = dtheta/2``), for the rows ``K[:3]``."""
+    K0, K1, K2 = K[0], K[1], K[2]
+    if len(K0) == 3:
+        (a1, a2, a3), (b1, b2, b3), (c1, c2, c3) = K0, K1, K2
+        return ((a1 + hz * b1 - hy * c1, a2 + hz * b2 - hy * c2, a3 + hz * b3 - hy * c3),
+                (b1 - hz * a1 + hx * c1, b2 - hz * a2 + hx * c2, b3 - hz * a3 + hx * c3),
+                (c1 + hy * a1 - hx * b1, c2 + hy * a2 - hx * b2, c3 + hy * a3 - hx * b3))
+    if len(K0) == 4:
+        (a1, a2, a3, a4), (b1, b2, b3, b4), (c1, c2, c3, c4) = K0, K1, K2
+        return ((a1 + hz * b1 - hy * c1, a2 + hz * b2 - hy * c2, a3 + hz * b3 - hy * c3, a4 + hz * b4 - hy * c4),
+                (b1 - hz * a1 + hx * c1, b2 - hz * a2 + hx * c2, b3 - hz * a3 + hx * c3, b4 - hz * a4 + hx * c4),
+                (c1 + hy * a1 - hx * b1, c2 + hy * a2 - hx * b2, c3 + hy * a3 - hx * b3, c4 + hy * a4 - hx * b4))
+    return ([a + hz * b - hy * c for a, b, c in zip(K0, K1, K2)],
+            [b - hz * a + hx * c for a, b, c in zip(K0, K1, K2)],
+            [c + hy * a - hx * b for a, b, c in zip(K0, K1, K2)])
+
+
+def _heading_lh(a1: float, a2: float, a3: float):
+    """``L -> L H_t`` for the heading mode's ``H_t = [[a x]; -a^T]``: row ``(l, w) -> -(a x l) - w a``."""
+    def lh(L):
+        out = []
+        for v1, v2, v3, w in L:
+            out.append((a3 * v2 - a2 * v3 - w * a1, a1 * v3 - a3 * v1 - w * a2, a2 * v1 - a1 * v2 - w * a3))
+        return out
+    return lh
+
+
+def _full_lh(a1: float, a2: float, a3: float, b1: float, b2: float, b3: float):
+    """``L -> L H_t`` for the two directions' ``H_t = [[a x]; [b x]]``: row ``(l, n) -> -(a x l) - (b x n)``."""
+    def lh(L):
+        out = []
+        for v1, v2, v3, n1, n2, n3 in L:
+            out.append((a3 * v2 - a2 * v3 + b3 * n2 - b2 * n3, a1 * v3 - a3 * v1 + b1 * n3 - b3 * n1,
+                        a2 * v1 - a1 * v2 + b2 * n1 - b1 * n2))
+        return out
+    return lh
+
+
+def _euler_lh(Ht):
+    """``L -> L H_t`` for a dense ``H_t`` (3x3, rows)."""
+    (h11, h12, h13), (h21, h22, h23), (h31, h32, h33) = Ht
+
+    def lh(L):
+        out = []
+        for v1, v2, v3 in L:
+            out.append((v1 * h11 + v2 * h21 + v3 * h31, v1 * h12 + v2 * h22 + v3 * h32, v1 * h13 + v2 * h23 + v3 * h33))
+        return out
+    return lh
+
+
+def _inverse_sym3(a: float, b: float, c: float, d: float, e: float, f: float) -> tuple | None:
+    """``(A, B, C, D, E, F)`` of the inverse ``[[A, B, C], [B, D, E], [C, E, F]]`` of the symmetric
+    ``[[a, b, c], [b, d, e], [c, e, f]]`` by cofactors, None if it is not positive definite (as
+    :func:`fmus.estimator.ekf._inverse_spd3`, in floats)."""
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    det = a * A + b * B + c * C
+    if not (a > 0.0 and a * d - b * b > 0.0 and det > 0.0 and math.isfinite(det)):
+        return None
+    r = 1.0 / det
+    return A * r, B * r, C * r, (a * f - c * c) * r, (b * c - a * e) * r, (a * d - b * b) * r
+
+
 def _skew(v) -> np.ndarray:
     x, y, z = v
     return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
-def _rotation_terms(wx: float, wy: float, wz: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``A = exp(-[w x] dt)`` and ``M = int_0^dt exp(-[w x] s) ds`` (3x3 each)."""
+def _transition_rows(wx: float, wy: float, wz: float, dt: float) -> tuple:
+    """The first three rows of ``Phi``, ``[A, -M]`` (18 floats, row by row).
+
+    ``A = exp(-[w x] dt)``, ``M = int_0^dt exp(-[w x] s) ds``.
+    """
     wn2 = wx * wx + wy * wy + wz * wz
     wn = math.sqrt(wn2)
     x = wn * dt
@@ -684,10 +856,15 @@ def _rotation_terms(wx: float, wy: float, wz: float, dt: float) -> tuple[np.ndar
         bc = (x - sx) / (wn2 * wn)
     # A = I - sa [w x] + ca [w x]^2, M = dt I - ca [w x] + bc [w x]^2, [w x]^2 = w w^T - |w|^2 I
     xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
-    A = np.array((1.0 - ca * (yy + zz), sa * wz + ca * xy, -sa * wy + ca * xz,
-                  -sa * wz + ca * xy, 1.0 - ca * (xx + zz), sa * wx + ca * yz,
-                  sa * wy + ca * xz, -sa * wx + ca * yz, 1.0 - ca * (xx + yy))).reshape(3, 3)
-    M = np.array((dt - bc * (yy + zz), ca * wz + bc * xy, -ca * wy + bc * xz,
-                  -ca * wz + bc * xy, dt - bc * (xx + zz), ca * wx + bc * yz,
-                  ca * wy + bc * xz, -ca * wx + bc * yz, dt - bc * (xx + yy))).reshape(3, 3)
-    return A, M
+    return (1.0 - ca * (yy + zz), sa * wz + ca * xy, -sa * wy + ca * xz,
+            -(dt - bc * (yy + zz)), -(ca * wz + bc * xy), -(-ca * wy + bc * xz),
+            -sa * wz + ca * xy, 1.0 - ca * (xx + zz), sa * wx + ca * yz,
+            -(-ca * wz + bc * xy), -(dt - bc * (xx + zz)), -(ca * wx + bc * yz),
+            sa * wy + ca * xz, -sa * wx + ca * yz, 1.0 - ca * (xx + yy),
+            -(ca * wy + bc * xz), -(-ca * wx + bc * yz), -(dt - bc * (xx + yy)))
+
+
+def _rotation_terms(wx: float, wy: float, wz: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A = exp(-[w x] dt)`` and ``M = int_0^dt exp(-[w x] s) ds`` (3x3 each)."""
+    rows = np.array(_transition_rows(wx, wy, wz, dt)).reshape(3, 6)
+    return rows[:, :3].copy(), -rows[:, 3:]

@@ -430,7 +430,7 @@ class MultiplicativeFilter(EstimateAccess):
         s33 = h31 * z1 + h32 * z2 + h33 * z3 + r3
         inverse = _inverse_sym3(s11, s12, s13, s22, s23, s33)
         if inverse is None:
-            S = [[s11, s12, s13], [s12, s22, s23], [s13, s23, s33]]
+            S = [[x + 0.0 for x in row] for row in ((s11, s12, s13), (s12, s22, s23), (s13, s23, s33))]  # no -0.0
             raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R = {S} is not positive definite")
         A, B, C, D, E, F = inverse
         K = []

@@ -221,7 +221,7 @@ class AttitudeEstimator:
         residual_args = None
         mode = self.measurement
         if mode == "vectors":
-            q_prior = f.state()[0]
+            q_prior = self._prior[0][0]  # the prior's quaternion (the filter is at the prior here)
             made = f.update_vectors_sample(sample.acc, sample.mag, t)
             if made:
                 vr, hr, residual = f.vector_residual, f.heading_residual, None

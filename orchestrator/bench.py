@@ -108,10 +108,12 @@ class BenchOptions:
     source : str
         ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
-    acc_lp_samples, acc_lp_filter, mag_ref_samples, mag_gate_norm, mag_gate_dip, mag_gate_samples
+    acc_lp_samples, acc_lp_filter, mag_ref_samples, mag_gate_norm, mag_gate_dip, mag_gate_samples,
+    mag_dev_deadband, mag_dev_deadband_dip
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise,
-        the accelerometer's low-pass, the field reference and the magnetic-disturbance gate (off by
-        default: ``mag_gate_norm = 0``; :class:`fmus.estimator.ekf.FilterConfig`).
+        the accelerometer's low-pass, the field reference, the magnetic-disturbance gate (off by
+        default: ``mag_gate_norm = 0``) and the dead zone of the field weighting (off by default:
+        both 0; :class:`fmus.estimator.ekf.FilterConfig`).
     gyro_timing : str
         :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
         ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
@@ -155,6 +157,8 @@ class BenchOptions:
     mag_gate_norm: float = 0.0
     mag_gate_dip: float = 0.17453292519943295  # 10 deg
     mag_gate_samples: float = 0.0
+    mag_dev_deadband: float = 0.0
+    mag_dev_deadband_dip: float = 0.0
     gyro_timing: str = "auto"
 
     def __post_init__(self) -> None:
@@ -380,7 +384,9 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
                "acc_lp_samples": float(options.acc_lp_samples), "acc_lp_filter": options.acc_lp_filter,
                "mag_ref_samples": float(options.mag_ref_samples), "mag_gate_norm": float(options.mag_gate_norm),
-               "mag_gate_dip": float(options.mag_gate_dip), "mag_gate_samples": float(options.mag_gate_samples)}
+               "mag_gate_dip": float(options.mag_gate_dip), "mag_gate_samples": float(options.mag_gate_samples),
+               "mag_dev_deadband": float(options.mag_dev_deadband),
+               "mag_dev_deadband_dip": float(options.mag_dev_deadband_dip)}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
         p[name] = float(v)
     for axis, v in zip(_AXES, bias):
@@ -514,7 +520,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
                                              "acc_lp_filter", "mag_ref_samples", "mag_gate_norm", "mag_gate_dip",
-                                             "mag_gate_samples")} | {"gyro_timing": gyro_timing(rec, options)},
+                                             "mag_gate_samples", "mag_dev_deadband", "mag_dev_deadband_dip")}
+        | {"gyro_timing": gyro_timing(rec, options)},
         "alignment": align_report,
         "reference_field": field_report,
         "warnings": field_warnings,

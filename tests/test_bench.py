@@ -464,3 +464,18 @@ def test_the_disturbance_gate_options_reach_the_estimator():
     assert (config.mag_gate_norm, config.mag_gate_dip, config.mag_gate_samples) == (0.15, 0.1, 500.0)
     default = estimator_from_parameters({**parameter_starts(), **estimator_parameters(rec, BenchOptions(), al)})
     assert default.filter.config.mag_gate_norm == 0.0
+
+
+def test_the_weighting_dead_zone_options_reach_the_estimator():
+    """BenchOptions' mag_dev_deadband and mag_dev_deadband_dip become the FMU's parameters and the core's
+    filter configuration (off by default, so the default run is the weighting without the zone)."""
+    from fmus.estimator.slave import estimator_from_parameters, parameter_starts
+    from orchestrator.bench import estimator_parameters
+
+    rec = synthesize_recording(duration_s=4.0, still_s=2.0, seed=4)
+    options = BenchOptions(mag_dev_deadband=0.06, mag_dev_deadband_dip=0.05)
+    al, _ = align_recording(rec, options)
+    config = estimator_from_parameters({**parameter_starts(), **estimator_parameters(rec, options, al)}).filter.config
+    assert (config.mag_dev_deadband, config.mag_dev_deadband_dip) == (0.06, 0.05)
+    default = estimator_from_parameters({**parameter_starts(), **estimator_parameters(rec, BenchOptions(), al)})
+    assert (default.filter.config.mag_dev_deadband, default.filter.config.mag_dev_deadband_dip) == (0.0, 0.0)

@@ -425,11 +425,12 @@ def test_bad_acc_lp_filter_is_refused():
         FilterConfig.from_tuning("MEKF", "recorded", acc_lp_filter="median")
 
 
-def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0, weight: float = 5.0, **config):
+def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0, weight: float = 5.0, scale: float = 1.12,
+                     steeper_deg: float = 4.0, **config):
     """Rotation about the vertical at 100 Hz, the gyro's z reading 0.2 deg/s off (the bias frozen at 0: the
-    gated preset's bias sigmas), the field 12 % stronger and 4 deg steeper from 10 s on (another place in
-    the room), field-deviation weighting 5 over 50 samples. Returns the heading error (deg) and the
-    magnitude deviation per sample."""
+    gated preset's bias sigmas), the field ``scale`` times stronger (12 %) and ``steeper_deg`` steeper (4 deg)
+    from 10 s on (another place in the room), field-deviation weighting 5 over 50 samples. Returns the
+    heading error (deg) and the magnitude deviation per sample."""
     from fmus.attitude import quaternion_transition
 
     rng = np.random.default_rng(8)
@@ -442,9 +443,9 @@ def _moved_field_run(mag_ref_samples: float, seconds: float = 60.0, weight: floa
                                                                       mag_dev_samples=50.0))
     m0 = np.array(DEFAULT_M_REF, dtype=float)
     dip0, n0 = math.atan2(m0[2], math.hypot(m0[0], m0[1])), np.linalg.norm(m0)
-    dip1 = dip0 + math.radians(4.0)
+    dip1 = dip0 + math.radians(steeper_deg)
     az = math.atan2(m0[1], m0[0])
-    m1 = 1.12 * n0 * np.array([math.cos(dip1) * math.cos(az), math.cos(dip1) * math.sin(az), math.sin(dip1)])
+    m1 = scale * n0 * np.array([math.cos(dip1) * math.cos(az), math.cos(dip1) * math.sin(az), math.sin(dip1)])
     Phi = quaternion_transition(w, dt)
     head, dev = [], []
     for k in range(int(seconds / dt)):
@@ -545,6 +546,51 @@ def test_disturbance_gate_keeps_its_count_in_the_state():
         flt.update_vectors_sample((0.0, 0.0, -1.0), m)
         again.append((flt.mag_disturbed, flt.mag_reacquired))
     assert first == again and first[-1] == (False, 1)
+
+
+def test_weighting_dead_zone_believes_a_field_a_few_percent_off_as_without_the_weighting():
+    """The dead zone of the field-deviation weighting (mag_dev_deadband = 0.06, mag_dev_deadband_dip =
+    3 deg): the field moves for good at 10 s to one 4 % stronger and 2 deg steeper (another spot of the
+    room) while the gyro's z reading is 0.2 deg/s off. Inside the zone the magnetometer's variance is
+    R_mag's, so the estimate is the unweighted filter's bit for bit, and the heading stays at the
+    correction's lag behind the offset; without the zone the weighting (5) believes the moved field
+    less and the heading drifts with the offset (9.5 deg at the end against 2.0)."""
+    moved = {"scale": 1.04, "steeper_deg": 2.0}
+    plain, _ = _moved_field_run(0.0, weight=0.0, **moved)
+    weighted, _ = _moved_field_run(0.0, **moved)
+    banded, _ = _moved_field_run(0.0, mag_dev_deadband=0.06, mag_dev_deadband_dip=math.radians(3.0), **moved)
+    print(f"\nfield 4 % off: heading error at the end unweighted {plain[-1]:.2f}, weighted {weighted[-1]:.2f}, "
+          f"weighted beyond the dead zone {banded[-1]:.2f} deg")
+    np.testing.assert_array_equal(banded, plain)
+    assert banded[-2000:].max() < 2.5 and weighted[-1] > banded[-1] + 5.0
+
+
+def test_weighting_dead_zone_still_believes_a_magnet_less():
+    """The magnet of the weighting's test (10 to 20 s; it more than doubles the field and turns it far in
+    azimuth) is far outside a dead zone of 6 % and 3 deg: with the weighting 5 beyond it the heading
+    error stays below 3 deg (2.4; 0.75 without the zone, which the averaged deviation crosses a few
+    samples later) where the plain MEKF's follows the field past 10 deg (76), and is back below 1 deg
+    after the magnet."""
+    _, plain = _disturbed_run({}, magnet=True)
+    _, banded = _disturbed_run({"mag_dev_weight": 5.0, "mag_dev_samples": 50.0}, magnet=True, mag_dev_deadband=0.06,
+                               mag_dev_deadband_dip=math.radians(3.0))
+    print(f"\nmagnet: max heading error plain {plain.max():.2f}, weighted beyond the dead zone {banded.max():.2f} deg")
+    assert plain.max() > 10.0
+    assert banded.max() < 3.0
+    assert banded[2500:].max() < 1.0
+
+
+def test_weighting_dead_zone_of_zero_is_the_weighting():
+    """mag_dev_deadband = mag_dev_deadband_dip = 0 (the default) is the weighting as before, bit for bit."""
+    weighted, _ = _moved_field_run(0.0, seconds=20.0)
+    zero, _ = _moved_field_run(0.0, seconds=20.0, mag_dev_deadband=0.0, mag_dev_deadband_dip=0.0)
+    np.testing.assert_array_equal(zero, weighted)
+
+
+@pytest.mark.parametrize("name", ["mag_dev_deadband", "mag_dev_deadband_dip"])
+def test_bad_weighting_dead_zone_is_refused(name):
+    with pytest.raises(ParameterError, match=name):
+        FilterConfig.from_tuning("MEKF", "recorded", **{name: -0.01})
 
 
 @pytest.mark.parametrize("name, value", [("mag_gate_norm", -0.1), ("mag_gate_dip", 0.0), ("mag_gate_samples", -1.0)])

@@ -206,6 +206,15 @@ class FilterConfig:
         MEKF, ``mag_gate_norm > 0``: the rejection's time limit in samples (0 = none): a
         disturbance that lasts longer (counted up while disturbed, down twice as fast while
         not) is taken as the new field, whose magnitude and dip become the reference.
+    mag_dev_deadband : float
+        MEKF, vectors, field-deviation weighting (``mag_dev_weight > 0``): the part of the
+        averaged relative magnitude deviation the weighting ignores (>= 0; 0 = off, default,
+        the weighting as without it): the magnetometer's variance grows with
+        ``max(0, |dn| - mag_dev_deadband)^2`` instead of ``dn^2``, so a field a few percent
+        stronger where the motion happens is still believed while a magnet is not.
+    mag_dev_deadband_dip : float
+        MEKF, as ``mag_dev_deadband`` for the averaged dip deviation, rad (>= 0; 0 = off):
+        ``max(0, |dd| - mag_dev_deadband_dip)^2`` instead of ``dd^2``.
 
     Raises
     ------
@@ -235,6 +244,8 @@ class FilterConfig:
     mag_gate_norm: float = 0.0
     mag_gate_dip: float = 0.17453292519943295
     mag_gate_samples: float = 0.0
+    mag_dev_deadband: float = 0.0
+    mag_dev_deadband_dip: float = 0.0
 
     def __post_init__(self) -> None:
         require_choice("variant", self.variant, VARIANTS)
@@ -267,7 +278,10 @@ class FilterConfig:
         if not (v == 0.0 or v >= 1.0):
             raise ParameterError("mag_ref_samples", v, "0 (the fixed reference) or >= 1 (samples)")
         object.__setattr__(self, "mag_ref_samples", float(v))
-        for name, what in (("mag_gate_norm", ">= 0 (relative; 0 = off)"), ("mag_gate_samples", ">= 0 (samples; 0 = none)")):
+        for name, what in (("mag_gate_norm", ">= 0 (relative; 0 = off)"),
+                           ("mag_gate_samples", ">= 0 (samples; 0 = none)"),
+                           ("mag_dev_deadband", ">= 0 (relative; 0 = off)"),
+                           ("mag_dev_deadband_dip", ">= 0 rad (0 = off)")):
             v = require_finite(name, getattr(self, name))
             if v < 0.0:
                 raise ParameterError(name, v, what)
@@ -327,7 +341,7 @@ class FilterConfig:
         **mekf
             ``bias_model``, ``bias_tau``, ``rest_rate``, ``rest_samples``, ``rest_sigma``,
             ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter``, ``mag_ref_samples``, ``mag_gate_norm``, ``mag_gate_dip``,
-            ``mag_gate_samples`` (MEKF; any other
+            ``mag_gate_samples``, ``mag_dev_deadband``, ``mag_dev_deadband_dip`` (MEKF; any other
             name is refused).
 
         Raises

@@ -67,6 +67,10 @@ Measurements (analytic Jacobians, tested against finite differences)
   ``mag_dev_weight``, ``mag_dev_samples``: the accelerometer believed less when ``|f|``
   departs from 1 g, the magnetometer when the field's magnitude or dip departs from the
   reference, so the gyro carries the heading through a disturbance).
+- ``mag_dev_deadband``, ``mag_dev_deadband_dip`` (0 = off): a dead zone of that weighting:
+  the magnetometer's variance grows with ``max(0, |dn| - mag_dev_deadband)^2 +
+  max(0, |dd| - mag_dev_deadband_dip)^2`` instead of ``dn^2 + dd^2``, so that a field a few
+  percent off the reference (another spot of the room) is still believed, a magnet not.
 - ``mag_ref_samples`` (0 = off): the reference magnitude and dip of that deviation follow the
   measured field (exponential over ``mag_ref_samples``), so a field that changed for good is
   believed again after a while (VQF's acceptance of a new field, Laidig and Seel 2023), while
@@ -176,6 +180,9 @@ class MultiplicativeFilter(EstimateAccess):
         self._mag_ref_alpha = 1.0 / config.mag_ref_samples if config.mag_ref_samples > 0.0 else 0.0
         self._field_ref = (self._m_ref_norm, self._dip_ref)
         self.mag_deviation = (0.0, 0.0)
+        # the dead zone of the weighting (mag_dev_deadband, mag_dev_deadband_dip; both 0 = off)
+        self._dev_band = (config.mag_dev_deadband, config.mag_dev_deadband_dip)
+        self._dev_banded = config.mag_dev_deadband > 0.0 or config.mag_dev_deadband_dip > 0.0
         # the magnetic-disturbance gate (mag_gate_norm > 0): thresholds, time limit, rejection count
         self._gate_norm = config.mag_gate_norm
         self._gate_dip = config.mag_gate_dip
@@ -483,6 +490,8 @@ class MultiplicativeFilter(EstimateAccess):
                 self._field_ref = (ref_norm + b * (nm - ref_norm), ref_dip + b * (dip - ref_dip))
             if self._mag_weight > 0.0:
                 dn, dd = self.mag_deviation
+                if self._dev_banded:
+                    dn, dd = _beyond(dn, self._dev_band[0]), _beyond(dd, self._dev_band[1])
                 rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
             if disturbed:
                 rm = _REJECTED_VARIANCE
@@ -621,6 +630,11 @@ class MultiplicativeFilter(EstimateAccess):
         if low < 0.0 and low < -1e-12 * sum(d):
             raise CovarianceError(f"{_when(t)}the covariance is not positive after the {where}: "
                                   f"diagonal element {d.index(low) + 1} is {low:.3g}")
+
+
+def _beyond(x: float, band: float) -> float:
+    """The part of ``|x|`` beyond ``band`` (>= 0): ``max(0, |x| - band)``, the weighting's dead zone."""
+    return max(0.0, abs(x) - band)
 
 
 def butterworth_coefficients(tau_samples: float) -> tuple[float, float, float, float, float]:

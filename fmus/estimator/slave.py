@@ -145,6 +145,11 @@ class AttitudeEKF(ComponentSlave):
                            "the averaged dip beyond which the magnetometer is rejected")
         self.add_parameter("mag_gate_samples", 0.0, "1", "MEKF, mag_gate_norm > 0: the rejection's time limit in "
                            "samples; a longer disturbance is taken as the new field (0 = no limit)")
+        self.add_parameter("mag_dev_deadband", 0.0, "1", "MEKF, vectors, mag_dev_weight > 0: dead zone of the "
+                           "weighting, the part of the averaged relative magnitude deviation it ignores: the variance "
+                           "grows with max(0, |dn| - mag_dev_deadband)^2 (0 = off)")
+        self.add_parameter("mag_dev_deadband_dip", 0.0, "rad", "MEKF, vectors, mag_dev_weight > 0: dead zone of the "
+                           "weighting for the averaged dip deviation: max(0, |dd| - mag_dev_deadband_dip)^2 (0 = off)")
         self.add_parameter("measurement", "euler", None, "euler (meas_* inputs), accmag (angles from acc_* and "
                            "mag_* by TRIAD) or vectors (the two directions as the measurement)", kind="String")
         self.add_parameter("mag_mode", "full", None, "vectors: full (the magnetometer direction, 3 components) or "
@@ -335,7 +340,8 @@ def estimator_from_parameters(values) -> AttitudeEstimator:
         rest_acc=get("rest_acc"), heading_decoupled=bool(get("heading_decoupled")),
         gyro_scale_sigma=get("gyro_scale_sigma"), acc_lp_samples=get("acc_lp_samples"),
         acc_lp_filter=get("acc_lp_filter"), mag_ref_samples=get("mag_ref_samples"),
-        mag_gate_norm=get("mag_gate_norm"), mag_gate_dip=get("mag_gate_dip"), mag_gate_samples=get("mag_gate_samples"))
+        mag_gate_norm=get("mag_gate_norm"), mag_gate_dip=get("mag_gate_dip"), mag_gate_samples=get("mag_gate_samples"),
+        mag_dev_deadband=get("mag_dev_deadband"), mag_dev_deadband_dip=get("mag_dev_deadband_dip"))
     euler0 = [require_finite(f"{name}0", get(f"{name}0")) for name in _ANGLES]
     b0 = [get(f"b0_{a}") for a in _AXES]
     m_ref = tuple(require_finite(f"m_ref_{a}", get(f"m_ref_{a}")) for a in "ned")

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -184,7 +185,9 @@ def candidates() -> dict[str, dict]:
     followed over 10 s (``mag_ref_samples``) with the field weight 2 or 5; the accelerometer
     weight. (Probed on trials 01, 07, 15, 18, 28 and 30 and left out: a bias free to learn,
     without the rest detection, worse on the mean of all 21: 2.68 against 2.05 deg; with it and a
-    smaller walk, the last two sets.)
+    smaller walk, the last two sets.) Then the chosen set with the disturbance gate instead of the
+    weighting (:data:`GATE_GRID`), and with the weighting's dead zone (:data:`DEADBAND_GRID`:
+    ``mag_dev_deadband``, ``mag_dev_deadband_dip``, the weight and ``R_mag``).
     """
     base = dict(MEKF_BASE, heading_decoupled=True, rest_rate=0.0)  # explicit: BenchOptions' defaults are the chosen set
     sd = {"gyro_timing": "end", "acc_lp_filter": "strapdown", "acc_lp_samples": 857.0}
@@ -220,8 +223,20 @@ def candidates() -> dict[str, dict]:
                  f"{f' (averaged over {samples:g})' if samples != 500.0 else ''}, R_mag {r_mag:g}")
         grid[label] = {**chosen, **gate, "mag_gate_norm": norm, "mag_dev_samples": samples,
                        "R_sigma": (0.003, 0.003, r_mag)}
+    # the dead zone of the field weighting (mag_dev_deadband, mag_dev_deadband_dip) on the chosen set: a field a
+    # few percent off the still start's (the motion area of 04 and 08: 4-5 % stronger, 2 deg shallower) is
+    # believed as without the weighting, a larger deviation (a magnet; the motion area of 10: 8 %, 3.5-4 deg) not
+    for weight, band, dip_deg, r_mag in DEADBAND_GRID:
+        label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, field weighting {weight:g} beyond "
+                 f"{band * 100:g} % / {dip_deg:g} deg, R_mag {r_mag:g}")
+        grid[label] = {**chosen, "mag_dev_weight": float(weight), "mag_dev_deadband": band,
+                       "mag_dev_deadband_dip": math.radians(dip_deg), "R_sigma": (0.003, 0.003, r_mag)}
     return {label: {**base, **extra} for label, extra in grid.items()}
 
+
+#: the dead zone's candidates: (mag_dev_weight, mag_dev_deadband, mag_dev_deadband_dip in deg, R_mag)
+DEADBAND_GRID = ((2.0, 0.06, 3.0, 0.1), (2.0, 0.06, 3.0, 0.07), (5.0, 0.06, 3.0, 0.07), (2.0, 0.04, 2.0, 0.1),
+                 (10.0, 0.06, 3.0, 0.1))
 
 #: the gate's candidates: (mag_gate_norm, R_mag, mag_dev_samples: the averaging of the deviations)
 GATE_GRID = ((0.15, 0.1, 500.0), (0.15, 0.07, 500.0), (0.15, 0.05, 500.0), (0.2, 0.07, 500.0), (0.15, 0.07, 15.0),

@@ -543,6 +543,7 @@ class TableSlave(Slave):
         if buf is not None:
             cols = [list(self.info.variables).index(n) for n in buf.names]
             self._rows = np.ascontiguousarray(self.comp.values[:, cols])
+            self._src = self._rows.ctypes.data  # the address once: numpy's .ctypes costs microseconds a call
             self._dst = ctypes.addressof(buf.values)
             self._nbytes = 8 * buf.n
         self._show(t0)
@@ -567,7 +568,7 @@ class TableSlave(Slave):
             k = max(bisect.bisect_right(time, limit) - 1, 0)
         self._k = k
         if self._rows is not None:
-            ctypes.memmove(self._dst, self._rows.ctypes.data + k * self._nbytes, self._nbytes)
+            ctypes.memmove(self._dst, self._src + k * self._nbytes, self._nbytes)
 
     def final_values(self, t: float) -> dict:  # noqa: ARG002
         return dict(zip(self.info.variables, self.comp.values[max(self._k, 0)].tolist()))

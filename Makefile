@@ -16,7 +16,7 @@ $(BIN)/airbearing: pyproject.toml
 setup: $(BIN)/airbearing
 
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto
 
 simulate: setup
 	$(BIN)/airbearing simulate --out out/chapter6

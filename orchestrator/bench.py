@@ -446,7 +446,8 @@ def _sigmas_used(params: dict) -> dict:
 def _adaptation_report(rec: Recording, options: BenchOptions, al: Optional[Alignment]) -> dict:
     """What :func:`adapted_sigmas` and :func:`sample_counts` made of the options, for summary.json."""
     h = rec.timing()["period_s"]
-    report: dict = {"sample_counts_from_seconds": {name: {"seconds": seconds, "samples": sample_counts(rec, options)[name]}
+    counts = sample_counts(rec, options)
+    report: dict = {"sample_counts_from_seconds": {name: {"seconds": seconds, "samples": counts[name]}
                                                    for name, seconds in DEFAULT_TIMES_S.items()
                                                    if getattr(options, name) is None},
                     "adapt_preset": bool(options.adapt_preset)}

@@ -427,20 +427,16 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
         adapted = adapted_sigmas(rec, options, al)
         for name in ("R_sigma", "Q_sigma"):
             for i, v in enumerate(adapted[name] or (), start=1):
-                if v:
-                    p[f"{name}_{i}"] = float(v)
+                p[f"{name}_{i}"] = float(v)
     return p
 
 
 def _sigmas_used(params: dict) -> dict:
-    """The P0, Q and R sigmas the estimator runs with: the preset's where a parameter is 0."""
-    from fmus.estimator.tunings import tuning_sigmas
+    """The P0, Q and R sigmas the estimator runs with (its configuration, as the FMU builds it from ``params``)."""
+    from fmus.estimator.slave import estimator_from_parameters, parameter_starts
 
-    sig = tuning_sigmas(params["tuning"], params["variant"])
-    out = {}
-    for name, preset in (("P0_sigma", sig.P0_sigma), ("Q_sigma", sig.Q_sigma), ("R_sigma", sig.R_sigma)):
-        out[name] = [float(params.get(f"{name}_{i}", 0.0)) or float(v) for i, v in enumerate(preset, start=1)]
-    return out
+    config = estimator_from_parameters({**parameter_starts(), **params}).filter.config
+    return {name: list(getattr(config, name)) for name in ("P0_sigma", "Q_sigma", "R_sigma")}
 
 
 def _adaptation_report(rec: Recording, options: BenchOptions, al: Optional[Alignment]) -> dict:

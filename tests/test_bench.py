@@ -453,30 +453,38 @@ def test_a_declared_field_the_magnetometer_disagrees_with_is_warned_about():
 
 
 # -- defaults that do not overfit BROAD -----------------------------------------------------------------
+def _document_noise_recording(rate, sample_rate: float = 2000.0 / 7.0) -> Recording:
+    """60 s (10 s still, then ``rate``) from our own model with the document's sensor noise (gyro
+    mu = 0.322 deg/s, accelerometer 8e-4 g, magnetometer 4 nT; SPEC.md section 3), the site's field declared."""
+    import dataclasses
+
+    from fmus.estimator.tunings import CHAPTER6_MU
+
+    m_ref = (16880.0, -6820.0, -14220.0)
+    rec = synthesize_recording(duration_s=60.0, still_s=10.0, rate=rate, sample_rate=sample_rate,
+                               gyro_sigma=CHAPTER6_MU[0], acc_sigma_g=8e-4, mag_sigma_nT=4.0, m_ref_ned_nT=m_ref,
+                               seed=5)
+    return dataclasses.replace(rec, mag_reference_nT=m_ref)
+
+
+def _total_rmse(rec: Recording, options: BenchOptions) -> float:
+    """The core over ``rec`` with ``options`` (self-aligned): BROAD's total RMSE (deg) over the movement samples."""
+    al, _ = align_recording(rec, options)
+    q = run_core(rec, options, al)
+    return error_rmse(ours_to_reference_quaternion(q, "ENU", "body-to-reference"),
+                      ours_to_reference_quaternion(rec.q_ref, "ENU", "body-to-reference"),
+                      rec.movement)["total_rmse_deg"]
+
+
 @pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
 def test_bench_default_stays_within_a_tenth_of_a_degree_of_the_document_filter(case, rate):
     """Not BROAD: a synthetic recording from our own model (60 s, 10 s still, 285.7 Hz) with the
     document's sensor noise (gyro mu = 0.322 deg/s, accelerometer 8e-4 g, magnetometer 4 nT; SPEC.md
     section 3), the site's field declared. The bench default's total RMSE is within 0.1 deg of the
     document's filter (FKEqb, vectors, heading, the document tuning, no field weighting)."""
-    import dataclasses
-
-    from fmus.estimator.tunings import CHAPTER6_MU
-
-    m_ref = (16880.0, -6820.0, -14220.0)
-    rec = dataclasses.replace(synthesize_recording(duration_s=60.0, still_s=10.0, rate=rate, gyro_sigma=CHAPTER6_MU[0],
-                                                   acc_sigma_g=8e-4, mag_sigma_nT=4.0, m_ref_ned_nT=m_ref, seed=5),
-                              mag_reference_nT=m_ref)
-
-    def total(options):
-        al, _ = align_recording(rec, options)
-        q = run_core(rec, options, al)
-        return error_rmse(ours_to_reference_quaternion(q, "ENU", "body-to-reference"),
-                          ours_to_reference_quaternion(rec.q_ref, "ENU", "body-to-reference"),
-                          rec.movement)["total_rmse_deg"]
-
-    default = total(BenchOptions())
-    document = total(BenchOptions("FKEqb", "vectors", "document", mag_dev_weight=0.0, mag_dev_samples=1.0))
+    rec = _document_noise_recording(rate)
+    default = _total_rmse(rec, BenchOptions())
+    document = _total_rmse(rec, BenchOptions("FKEqb", "vectors", "document", mag_dev_weight=0.0, mag_dev_samples=1.0))
     print(f"\n{case}: total RMSE bench default {default:.3f} deg, document filter {document:.3f} deg")
     assert document < 0.1  # the comparison is made where the document's filter works
     assert abs(default - document) < 0.1
@@ -533,25 +541,10 @@ def test_bench_default_at_20_hz_is_far_better_carried_than_as_tuned(case, rate):
     0.21 against 0.97 deg turning. (The document's filter, whose noise model is this recording's,
     reaches 0.05 deg: the BROAD-tuned default still trusts the clean synthetic magnetometer and
     accelerometer less than it could.)"""
-    import dataclasses
-
-    from fmus.estimator.tunings import CHAPTER6_MU
-
-    m_ref = (16880.0, -6820.0, -14220.0)
-    rec = dataclasses.replace(synthesize_recording(duration_s=60.0, still_s=10.0, rate=rate, sample_rate=20.0,
-                                                   gyro_sigma=CHAPTER6_MU[0], acc_sigma_g=8e-4, mag_sigma_nT=4.0,
-                                                   m_ref_ned_nT=m_ref, seed=5), mag_reference_nT=m_ref)
-
-    def total(options):
-        al, _ = align_recording(rec, options)
-        q = run_core(rec, options, al)
-        return error_rmse(ours_to_reference_quaternion(q, "ENU", "body-to-reference"),
-                          ours_to_reference_quaternion(rec.q_ref, "ENU", "body-to-reference"),
-                          rec.movement)["total_rmse_deg"]
-
-    carried = total(BenchOptions())
-    as_tuned = total(BenchOptions(acc_lp_samples=571.0, mag_dev_samples=500.0, rest_samples=100.0,
-                                  adapt_preset=False))
+    rec = _document_noise_recording(rate, sample_rate=20.0)
+    carried = _total_rmse(rec, BenchOptions())
+    as_tuned = _total_rmse(rec, BenchOptions(acc_lp_samples=571.0, mag_dev_samples=500.0, rest_samples=100.0,
+                                             adapt_preset=False))
     print(f"\n{case} at 20 Hz: total RMSE carried {carried:.3f} deg, as tuned {as_tuned:.3f} deg")
     assert carried < 0.5 * as_tuned
 

@@ -303,10 +303,8 @@ class MultiplicativeFilter(EstimateAccess):
 
     def transition(self, w, dt: float) -> np.ndarray:
         """``Phi`` (6x6) of the error state over ``dt`` at the corrected rate ``w``."""
-        A, M = _rotation_terms(*[float(x) for x in w], dt)
         Phi = np.zeros((6, 6))
-        Phi[:3, :3] = A
-        Phi[:3, 3:] = -M
+        Phi[:3] = np.reshape(_transition_rows(*[float(x) for x in w], dt), (3, 6))
         Phi[3:, 3:] = np.eye(3) * (math.exp(-dt / self._tau) if self._markov else 1.0)
         return Phi
 
@@ -876,9 +874,3 @@ def _transition_rows(wx: float, wy: float, wz: float, dt: float) -> tuple:
             -(-ca * wz + bc * xy), -(dt - bc * (xx + zz)), -(ca * wx + bc * yz),
             sa * wy + ca * xz, -sa * wx + ca * yz, 1.0 - ca * (xx + yy),
             -(ca * wy + bc * xz), -(-ca * wx + bc * yz), -(dt - bc * (xx + yy)))
-
-
-def _rotation_terms(wx: float, wy: float, wz: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``A = exp(-[w x] dt)`` and ``M = int_0^dt exp(-[w x] s) ds`` (3x3 each)."""
-    rows = np.array(_transition_rows(wx, wy, wz, dt)).reshape(3, 6)
-    return rows[:, :3].copy(), -rows[:, 3:]

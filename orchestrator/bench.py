@@ -428,6 +428,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
         for name in ("R_sigma", "Q_sigma"):
             for i, v in enumerate(adapted[name] or (), start=1):
                 p[f"{name}_{i}"] = float(v)
+        if adapted["acc_lp_samples"] is not None:
+            p["acc_lp_samples"] = adapted["acc_lp_samples"]
     return p
 
 
@@ -452,7 +454,9 @@ def _adaptation_report(rec: Recording, options: BenchOptions, al: Optional[Align
         report.update({"preset_tuned_on_broad": a["preset"], "rate_scale_of_R": a["rate_scale"],
                        "R_sigma_scaled": a["R_sigma"] is not None, "still_gyro_arw_rad_sqrt_s": a["gyro_arw"],
                        "gyro_noise_raised": a["Q_sigma"] is not None, "broad_rate_hz": BROAD_RATE_HZ,
-                       "recording_rate_hz": 1.0 / h})
+                       "recording_rate_hz": 1.0 / h, "acc_lp_shortened": a["acc_lp_samples"] is not None})
+        if a["acc_lp_samples"] is not None:
+            report["acc_lp_samples_used"] = a["acc_lp_samples"]
     return report
 
 
@@ -480,18 +484,25 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
       (``q_noise = density``; FKEq's four quaternion sigmas are half of it): a preset never
       believes a gyro quieter than the recording shows. None when not larger (BROAD's gyros:
       at most 1.5e-4 against the presets' 3e-4) or without a still interval.
+    - ``acc_lp_samples``: with that gyro raised, the MEKF's strapdown low-pass (``acc_lp_filter =
+      strapdown``, its time not given: :data:`DEFAULT_TIMES_S`' 2 s) shortened by the square of
+      the ratio, ``T (q_preset / q_still)^2``, in whole samples (at least one). The low-passed
+      specific force is seen in a frame integrated from the gyro alone, which wanders by the
+      gyro's angle random walk ``q sqrt(T)`` over the filter's time: the shorter time keeps that
+      wander at what the preset was tuned for. None otherwise (every BROAD trial).
 
     Returns
     -------
     dict
         ``R_sigma`` and ``Q_sigma`` (tuples as the FMU's ``R_sigma_*``/``Q_sigma_*``, 0 = the
-        preset's; or None: unchanged), ``rate_scale`` and ``gyro_arw`` (the measured density, or
-        None), and ``preset``: whether the preset is one of :data:`RECORDING_PRESETS`.
+        preset's; or None: unchanged), ``acc_lp_samples`` (a count, or None: unchanged),
+        ``rate_scale`` and ``gyro_arw`` (the measured density, or None), and ``preset``: whether
+        the preset is one of :data:`RECORDING_PRESETS`.
     """
     from fmus.estimator.tunings import tuning_sigmas
 
-    out = {"preset": options.tuning in RECORDING_PRESETS, "R_sigma": None, "Q_sigma": None, "rate_scale": 1.0,
-           "gyro_arw": None}
+    out = {"preset": options.tuning in RECORDING_PRESETS, "R_sigma": None, "Q_sigma": None, "acc_lp_samples": None,
+           "rate_scale": 1.0, "gyro_arw": None}
     if not out["preset"]:
         return out
     sig = tuning_sigmas(options.tuning, options.variant)
@@ -508,6 +519,9 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
                 out["Q_sigma"] = (0.5 * arw,) * 4
         elif arw > max(sig.Q_sigma[:3]):
             out["Q_sigma"] = (arw,) * 3
+            if options.variant == "MEKF" and options.acc_lp_filter == "strapdown" and options.acc_lp_samples is None:
+                seconds = DEFAULT_TIMES_S["acc_lp_samples"] * (max(sig.Q_sigma[:3]) / arw) ** 2
+                out["acc_lp_samples"] = float(max(round(seconds / h), 1))
     return out
 
 

@@ -573,6 +573,10 @@ def cmd_bench(args) -> int:
         if adapted["gyro_noise_raised"]:
             what.append(f"gyro noise {adapted['still_gyro_arw_rad_sqrt_s']:.3g} rad/sqrt(s) (the still interval's, "
                         "above the preset's)")
+        if adapted.get("acc_lp_shortened"):
+            n = adapted["acc_lp_samples_used"]
+            what.append(f"strapdown low-pass {n:g} samples ({n / adapted['recording_rate_hz']:.3g} s: shortened "
+                        "by the square of the gyro noise's ratio)")
         print(f"preset {s['estimator']['tuning']} (tuned on BROAD) carried to this recording: {'; '.join(what)} "
               "(--no-adapt-preset: as tuned)")
     field = s.get("reference_field")

@@ -533,20 +533,49 @@ def test_a_broad_preset_is_carried_to_another_rate_and_a_noisier_gyro():
 
 
 @pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
-def test_bench_default_at_20_hz_is_far_better_carried_than_as_tuned(case, rate):
+def test_bench_default_at_20_hz_stays_within_a_tenth_of_a_degree_of_the_document_filter(case, rate):
     """The table's own rate (20 Hz), the document's sensor noise (a gyro four times noisier in density
-    than at BROAD's rate): the bench default carried to the recording (times in seconds, R scaled,
-    the gyro noise from the still interval) has less than half the error of the BROAD preset run as
-    tuned (the counts of BROAD's rate, adapt_preset off): measured 0.16 against 0.76 deg still and
-    0.21 against 0.97 deg turning. (The document's filter, whose noise model is this recording's,
-    reaches 0.05 deg: the BROAD-tuned default still trusts the clean synthetic magnetometer and
-    accelerometer less than it could.)"""
+    than the BROAD preset assumes): the bench default carried to the recording (times in seconds, R
+    scaled, the gyro noise from the still interval, the strapdown low-pass shortened for that gyro)
+    is within 0.1 deg of the document's filter (measured 0.088 against 0.052 deg still, 0.125 against
+    0.053 turning; 0.16 and 0.21 before the low-pass was shortened), and has less than half the
+    error of the BROAD preset run as tuned (the counts of BROAD's rate, adapt_preset off: 0.76 and
+    0.97 deg)."""
     rec = _document_noise_recording(rate, sample_rate=20.0)
     carried = _total_rmse(rec, BenchOptions())
     as_tuned = _total_rmse(rec, BenchOptions(acc_lp_samples=571.0, mag_dev_samples=500.0, rest_samples=100.0,
                                              adapt_preset=False))
-    print(f"\n{case} at 20 Hz: total RMSE carried {carried:.3f} deg, as tuned {as_tuned:.3f} deg")
+    document = _total_rmse(rec, BenchOptions("FKEqb", "vectors", "document", mag_dev_weight=0.0, mag_dev_samples=1.0))
+    print(f"\n{case} at 20 Hz: total RMSE carried {carried:.3f} deg, as tuned {as_tuned:.3f} deg, "
+          f"document filter {document:.3f} deg")
+    assert document < 0.1
+    assert abs(carried - document) < 0.1
     assert carried < 0.5 * as_tuned
+
+
+def test_the_strapdown_low_pass_is_shortened_for_a_noisier_gyro():
+    """adapt_preset with a gyro noisier than the preset assumes: the MEKF's strapdown low-pass (its time
+    not given) lasts 2 s (q_preset / q_still)^2 in whole samples, reaches the estimator's parameters and
+    the summary; a time given, another low-pass, or a gyro as quiet as BROAD's leave it alone."""
+    from fmus.estimator.tunings import RECORDED_ARW
+    from orchestrator.bench import _adaptation_report, estimator_parameters
+
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, sample_rate=40.0, gyro_sigma=5e-3, seed=4)
+    al, _ = align_recording(rec, BenchOptions())
+    arw = max(al.still.gyro_std) * math.sqrt(1.0 / 40.0)
+    expected = float(max(round(2.0 * (RECORDED_ARW / arw) ** 2 * 40.0), 1))
+    assert expected < 80.0  # 2 s at 40 Hz
+    assert adapted_sigmas(rec, BenchOptions(), al)["acc_lp_samples"] == expected
+    assert estimator_parameters(rec, BenchOptions(), al)["acc_lp_samples"] == expected
+    report = _adaptation_report(rec, BenchOptions(), al)
+    assert report["acc_lp_shortened"] and report["acc_lp_samples_used"] == expected
+    assert estimator_parameters(rec, BenchOptions(acc_lp_samples=50.0), al)["acc_lp_samples"] == 50.0
+    assert adapted_sigmas(rec, BenchOptions(acc_lp_filter="butterworth"), al)["acc_lp_samples"] is None
+    assert estimator_parameters(rec, BenchOptions(adapt_preset=False), al)["acc_lp_samples"] == 80.0
+    quiet = synthesize_recording(duration_s=6.0, still_s=3.0, sample_rate=40.0, seed=4)
+    al, _ = align_recording(quiet, BenchOptions())
+    assert adapted_sigmas(quiet, BenchOptions(), al)["acc_lp_samples"] is None
+    assert not _adaptation_report(quiet, BenchOptions(), al)["acc_lp_shortened"]
 
 
 def test_bench_default_is_the_tuned_set_of_the_accuracy_benchmark():

@@ -1,7 +1,7 @@
 """Accuracy on the BROAD trials: our filters beside causal VQF, the ``ahrs`` Madgwick and EKF (issue #19).
 
-Run: ``.venv/bin/python benchmarks/broad_accuracy.py [--data DIR] [--cache FILE] [--tune] [--plot PNG]
-[--without-ahrs]``.
+Run: ``.venv/bin/python benchmarks/broad_accuracy.py [--data DIR] [--cache FILE] [--tune [--jobs N]]
+[--plot PNG] [--without-ahrs]``.
 
 Prints a Markdown table of total / heading / inclination RMSE (deg) per trial and filter over
 every ``*.mat`` trial of ``--data`` (21 at hand), with BROAD's measures over the movement
@@ -25,6 +25,9 @@ lowest mean total RMSE on the other fourteen, and the held-out scores (each tria
 with the parameters chosen without it) are compared with VQF's: the goal of issue #19 is a
 mean held-out total RMSE below VQF's over the 21 trials, and below VQF on at least 17.
 Then the candidate best on all 21 is printed (the bench default if the goal is met).
+
+``--jobs N`` scores the candidates (and VQF) not in the cache yet in ``N`` processes before the
+selection (the same scores: each run depends on its trial and parameters only).
 
 ``--cache`` keeps every (filter, trial) score in a JSON file, so that a table or a search
 can be resumed (the comparison filters take minutes: ahrs' filters are pure Python).
@@ -54,6 +57,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from comparison_filters import run_ahrs_ekf, run_madgwick, run_vqf  # noqa: E402
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+
+#: VQF's row (and cache label)
+VQF_LABEL = "VQF, causal, default parameters"
 
 #: Madgwick's gain: ahrs' MARG default (the best of the ladder 0.005-0.08 on the first three trials)
 MADGWICK_GAIN = 0.041
@@ -146,6 +152,12 @@ class Cache:
             if self.path:
                 self.path.write_text(json.dumps(self.data, indent=1))
         return tuple(row[key])
+
+    def put(self, label: str, key: str, value) -> None:
+        """Keep a score computed elsewhere (:func:`prefetch`)."""
+        self.data.setdefault(label, {})[key] = list(value)
+        if self.path:
+            self.path.write_text(json.dumps(self.data, indent=1))
 
 
 def table(trials, cache: Cache, labels=None) -> str:
@@ -254,6 +266,43 @@ def folds(names: list[str], k: int = 3) -> list[list[str]]:
     return [names[i::k] for i in range(k)]
 
 
+#: the trials a worker of :func:`prefetch` scores (set before the workers are forked)
+_WORKER_TRIALS: list = []
+
+
+def _score_in_worker(kind: str, name: str, index: int) -> list:
+    run = _run_candidate(candidates()[name]) if kind == "candidate" else dict(rows())[name]
+    return list(run(_WORKER_TRIALS[index]))
+
+
+def prefetch(trials, cache: Cache, jobs: int, names=None) -> None:
+    """Score VQF and the candidates on every trial not in ``cache`` yet, ``jobs`` at a time (processes).
+
+    ``names``: the candidates (default all of :func:`candidates`, and VQF; given, those alone).
+    The scores are those :func:`tune` would compute one by one (each run is a function of its
+    trial and parameters only); the cache is written by this process as they arrive, with one
+    line of progress each.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    work = [("candidate", name, f"MEKF candidate: {name}") for name in (candidates() if names is None else names)]
+    if names is None:
+        work.insert(0, ("row", VQF_LABEL, VQF_LABEL))
+    todo = [(kind, name, label, i) for kind, name, label in work for i, t in enumerate(trials)
+            if t[0] not in cache.data.get(label, {})]
+    if not todo:
+        return
+    _WORKER_TRIALS[:] = trials
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = {pool.submit(_score_in_worker, kind, name, i): (label, trials[i][0]) for kind, name, label, i in todo}
+        for done, future in enumerate(as_completed(futures), start=1):
+            label, trial = futures[future]
+            cache.put(label, trial, future.result())
+            print(f"  [{done}/{len(todo)}] {trial} {label}: total {future.result()[0]:.3f}", file=sys.stderr, flush=True)
+
+
+
 def tune(trials, cache: Cache) -> dict:
     """Leave-trials-out selection (module docstring); returns the figures it prints."""
     names = [t[0] for t in trials]
@@ -263,7 +312,7 @@ def tune(trials, cache: Cache) -> dict:
         run = _run_candidate(fields)
         totals[label] = {t[0]: cache.get(f"MEKF candidate: {label}", t, run)[0] for t in trials}
         print(f"  {label}: mean total {np.mean(list(totals[label].values())):.3f}", file=sys.stderr, flush=True)
-    vqf = {t[0]: cache.get("VQF, causal, default parameters", t, dict(rows())["VQF, causal, default parameters"])[0]
+    vqf = {t[0]: cache.get(VQF_LABEL, t, dict(rows())[VQF_LABEL])[0]
            for t in trials}
     held_out, chosen = {}, []
     for fold in folds(names):
@@ -323,11 +372,17 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="also write the bar chart of total RMSE")
     ap.add_argument("--without-ahrs", action="store_true",
                     help="leave the ahrs filters out of the table (pure Python: minutes per trial)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="--tune: score the candidates in this many processes first (default 1: one by one)")
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error(f"--jobs {args.jobs}: give a number of processes >= 1")
     start = time.perf_counter()
     trials = load(args.data)
     cache = Cache(args.cache)
     if args.tune:
+        if args.jobs > 1:
+            prefetch(trials, cache, args.jobs)
         tune(trials, cache)
     else:
         labels = [label for label, _ in rows() if not (args.without_ahrs and label.startswith("ahrs"))]

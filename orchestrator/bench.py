@@ -127,11 +127,12 @@ class BenchOptions:
         ``table`` (default) or ``fmu``: what feeds the estimator (see the module docstring).
     bias_model, bias_tau, rest_rate, rest_samples, rest_sigma, rest_acc, heading_decoupled, gyro_scale_sigma,
     acc_lp_samples, acc_lp_filter, mag_ref_samples, mag_gate_norm, mag_gate_dip, mag_gate_samples,
-    mag_dev_deadband, mag_dev_deadband_dip
+    mag_dev_deadband, mag_dev_deadband_dip, mag_innovation_gate
         MEKF: the bias model, the rest detection, the decoupled heading, the gyro scale-factor noise,
         the accelerometer's low-pass, the field reference, the magnetic-disturbance gate (off by
-        default: ``mag_gate_norm = 0``) and the dead zone of the field weighting (off by default:
-        both 0; :class:`fmus.estimator.ekf.FilterConfig`).
+        default: ``mag_gate_norm = 0``), the dead zone of the field weighting (off by default:
+        both 0) and the soft innovation gate of the heading (off by default: 0;
+        :class:`fmus.estimator.ekf.FilterConfig`).
     adapt_preset : bool
         Carry a preset tuned on BROAD (:data:`RECORDING_PRESETS`) to the recording
         (:func:`adapted_sigmas`): its measurement sigmas scaled by ``sqrt(f / 285.7 Hz)`` (``f``
@@ -183,6 +184,7 @@ class BenchOptions:
     mag_gate_samples: float = 0.0
     mag_dev_deadband: float = 0.0
     mag_dev_deadband_dip: float = 0.0
+    mag_innovation_gate: float = 0.0
     gyro_timing: str = "auto"
     adapt_preset: bool = True
 
@@ -412,7 +414,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "mag_ref_samples": float(options.mag_ref_samples), "mag_gate_norm": float(options.mag_gate_norm),
                "mag_gate_dip": float(options.mag_gate_dip), "mag_gate_samples": float(options.mag_gate_samples),
                "mag_dev_deadband": float(options.mag_dev_deadband),
-               "mag_dev_deadband_dip": float(options.mag_dev_deadband_dip)}
+               "mag_dev_deadband_dip": float(options.mag_dev_deadband_dip),
+               "mag_innovation_gate": float(options.mag_innovation_gate)}
     for name, v in zip(("phi0", "theta0", "psi0"), euler0):
         p[name] = float(v)
     for axis, v in zip(_AXES, bias):
@@ -657,7 +660,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc",
                                              "heading_decoupled", "gyro_scale_sigma", "acc_lp_samples",
                                              "acc_lp_filter", "mag_ref_samples", "mag_gate_norm", "mag_gate_dip",
-                                             "mag_gate_samples", "mag_dev_deadband", "mag_dev_deadband_dip")}
+                                             "mag_gate_samples", "mag_dev_deadband", "mag_dev_deadband_dip",
+                                             "mag_innovation_gate")}
         | {"gyro_timing": gyro_timing(rec, options)} | _sigmas_used(params),
         "preset_adapted": _adaptation_report(rec, options, al),
         "alignment": align_report,

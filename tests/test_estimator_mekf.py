@@ -632,3 +632,77 @@ def test_mekf_reproduces_the_recorded_runs(mekf_reference, name):
     assert db < 1e-12
     assert dP < 1e-9
     assert rest == ref["rest_updates"]
+
+
+def _turned_field_run(seconds: float = 30.0, turn_deg: float = 30.0, heading_off_deg: float = 0.0,
+                      turn_s: tuple = (10.0, 12.0), **config):
+    """The slow rotation of :func:`_disturbed_run` (100 Hz, the same sensor noise), the MEKF with the
+    ``recorded`` preset's magnetometer believed more (``R_sigma_3 = 0.03``), the decoupled heading, no
+    field weighting; over ``turn_s`` (10 to 12 s) the field turned ``turn_deg`` in azimuth about the vertical, its
+    magnitude and dip unchanged (a disturbance no magnitude or dip test sees); the estimate starting
+    ``heading_off_deg`` off in heading. Returns the heading error (deg) per sample."""
+    from fmus.attitude import quaternion_transition
+
+    rng = np.random.default_rng(21)
+    dt = 0.01
+    w = np.array([0.02, -0.03, 0.05])
+    q = euler123_to_quaternion(np.radians([5.0, -3.0, 20.0]))
+    q0 = euler123_to_quaternion(np.radians([5.0, -3.0, 20.0 + heading_off_deg]))
+    cfg = FilterConfig.from_tuning("MEKF", "recorded", S_g=np.eye(3), heading_decoupled=True,
+                                   R_sigma=(0.01, 0.01, 0.03), **config)
+    est = AttitudeEstimator(cfg, "vectors", q0=q0, vectors=VectorModel(DEFAULT_M_REF, "heading"))
+    a = math.radians(turn_deg)
+    turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    head = []
+    Phi = quaternion_transition(w, dt)
+    for k in range(int(seconds / dt)):
+        C = quaternion_to_dcm(q)
+        m_ned = np.array(DEFAULT_M_REF, dtype=float)
+        if turn_s[0] <= k * dt < turn_s[1]:
+            m_ned = turn @ m_ned
+        out = est.step(Sample(tuple(w + rng.standard_normal(3) * 1.7e-3), None,
+                              tuple(C @ np.array([0.0, 0.0, -1.0]) + rng.standard_normal(3) * 5e-3),
+                              tuple(C @ m_ned + rng.standard_normal(3) * 100.0)), dt)
+        e_ned = C.T @ rotation_vector_between(np.array(out.q), q)
+        head.append(math.degrees(abs(e_ned[2])))
+        q = Phi @ q
+    return np.array(head)
+
+
+def test_innovation_gate_holds_the_heading_through_a_field_turned_in_azimuth():
+    """The soft innovation gate (mag_innovation_gate = 3 sigmas): a field turned 30 deg in azimuth for
+    2 s, its magnitude and dip unchanged, so that the field weighting and the disturbance gate cannot
+    see it: the plain filter's heading follows it past 20 deg, with the gate it stays below 5 deg and is
+    back below 1 deg by the end; before the turn the gate costs nothing (within 0.05 deg). (A turn that
+    lasts is followed in the end: the bound of a sample's correction grows with the heading's variance,
+    which the gated updates leave growing; over 10 s the gated heading reaches the field after about
+    8 s, against 1 s without the gate.)"""
+    plain = _turned_field_run()
+    gated = _turned_field_run(mag_innovation_gate=3.0)
+    print(f"\nfield turned 30 deg for 2 s: max heading error plain {plain.max():.2f}, gated {gated.max():.2f} deg; "
+          f"at the end {plain[-1]:.2f} / {gated[-1]:.2f}")
+    assert plain.max() > 20.0
+    assert gated.max() < 5.0 and gated[-500:].max() < 1.0
+    assert abs(gated[:1000].max() - plain[:1000].max()) < 0.05
+
+
+def test_innovation_gate_still_corrects_a_lasting_heading_error():
+    """A soft gate has no lock-out: an estimate started 20 deg off in heading (every residual far beyond
+    3 sigmas at first) is still corrected, more slowly than without the gate, to below 1 deg within 30 s."""
+    plain = _turned_field_run(turn_deg=0.0, heading_off_deg=20.0)
+    gated = _turned_field_run(turn_deg=0.0, heading_off_deg=20.0, mag_innovation_gate=3.0)
+    first = {name: int(np.argmax(h < 1.0)) / 100.0 for name, h in (("plain", plain), ("gated", gated))}
+    print(f"\nstarted 20 deg off: below 1 deg after {first['plain']:.2f} s plain, {first['gated']:.2f} s gated; "
+          f"at the end {gated[-1]:.2f} deg")
+    assert gated[0] > 19.0 and gated[-1000:].max() < 1.0
+    assert first["gated"] > first["plain"]
+
+
+def test_innovation_gate_of_zero_is_the_filter_without_it():
+    np.testing.assert_array_equal(_turned_field_run(seconds=12.0, mag_innovation_gate=0.0),
+                                  _turned_field_run(seconds=12.0))
+
+
+def test_bad_innovation_gate_is_refused():
+    with pytest.raises(ParameterError, match="mag_innovation_gate"):
+        FilterConfig.from_tuning("MEKF", "recorded", mag_innovation_gate=-1.0)

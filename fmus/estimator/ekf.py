@@ -215,6 +215,13 @@ class FilterConfig:
     mag_dev_deadband_dip : float
         MEKF, as ``mag_dev_deadband`` for the averaged dip deviation, rad (>= 0; 0 = off):
         ``max(0, |dd| - mag_dev_deadband_dip)^2`` instead of ``dd^2``.
+    mag_innovation_gate : float
+        MEKF, vectors, ``mag_mode = heading``: a soft innovation gate of the heading residual,
+        in sigmas (>= 0; 0 = off, default): a residual ``r`` beyond ``g`` sigmas of its predicted
+        variance ``(C d)^T P_tt (C d) + R_mag`` raises ``R_mag`` to ``r^2 / g^2 - (C d)^T P_tt (C d)``,
+        so that it sits on the gate. A field turned by a disturbance in azimuth alone, which no
+        magnitude or dip test sees, moves the heading by at most ``g`` sigmas a sample, while a
+        lasting heading error is still corrected, more slowly (no lock-out).
 
     Raises
     ------
@@ -246,6 +253,7 @@ class FilterConfig:
     mag_gate_samples: float = 0.0
     mag_dev_deadband: float = 0.0
     mag_dev_deadband_dip: float = 0.0
+    mag_innovation_gate: float = 0.0
 
     def __post_init__(self) -> None:
         require_choice("variant", self.variant, VARIANTS)
@@ -281,7 +289,8 @@ class FilterConfig:
         for name, what in (("mag_gate_norm", ">= 0 (relative; 0 = off)"),
                            ("mag_gate_samples", ">= 0 (samples; 0 = none)"),
                            ("mag_dev_deadband", ">= 0 (relative; 0 = off)"),
-                           ("mag_dev_deadband_dip", ">= 0 rad (0 = off)")):
+                           ("mag_dev_deadband_dip", ">= 0 rad (0 = off)"),
+                           ("mag_innovation_gate", ">= 0 sigmas (0 = off)")):
             v = require_finite(name, getattr(self, name))
             if v < 0.0:
                 raise ParameterError(name, v, what)
@@ -341,7 +350,7 @@ class FilterConfig:
         **mekf
             ``bias_model``, ``bias_tau``, ``rest_rate``, ``rest_samples``, ``rest_sigma``,
             ``rest_acc``, ``heading_decoupled``, ``gyro_scale_sigma``, ``acc_lp_samples``, ``acc_lp_filter``, ``mag_ref_samples``, ``mag_gate_norm``, ``mag_gate_dip``,
-            ``mag_gate_samples``, ``mag_dev_deadband``, ``mag_dev_deadband_dip`` (MEKF; any other
+            ``mag_gate_samples``, ``mag_dev_deadband``, ``mag_dev_deadband_dip``, ``mag_innovation_gate`` (MEKF; any other
             name is refused).
 
         Raises

@@ -83,6 +83,14 @@ Measurements (analytic Jacobians, tested against finite differences)
   does not follow the field (``mag_ref_samples``). A rejection longer than
   ``mag_gate_samples`` (counted up while disturbed, down twice as fast while not) ends: the
   field then seen is taken as the new reference, and believed.
+- Soft innovation gate of the heading (``mag_innovation_gate = g > 0``, ``mag_mode =
+  heading``): the heading residual ``r`` against its predicted variance ``s = (C d)^T P_tt
+  (C d) + R_mag`` (``R_mag`` after the weighting); when ``r^2 > g^2 s``, ``R_mag`` is raised to
+  ``r^2 / g^2 - (C d)^T P_tt (C d)`` so that the residual sits on the gate. The correction of
+  one sample is then bounded, a field turned in azimuth alone (which the magnitude and dip
+  tests cannot see) pulls the heading slowly, and a lasting error is still corrected (a soft
+  gate has no lock-out). With it the magnetometer can be believed more (a smaller
+  ``R_sigma_3``: a faster heading) where the field is undisturbed.
 - Rest detection (``rest_rate > 0``): when the corrected rate ``|S_g w_g - b|``, averaged
   over ``rest_samples`` samples (exponential), and the sample's own are both below
   ``rest_rate`` (rad/s), and ``|f|`` is within ``rest_acc`` of 1 g, the table is taken to be
@@ -193,6 +201,8 @@ class MultiplicativeFilter(EstimateAccess):
         # the dead zone of the weighting (mag_dev_deadband, mag_dev_deadband_dip; both 0 = off)
         self._dev_band = (config.mag_dev_deadband, config.mag_dev_deadband_dip)
         self._dev_banded = config.mag_dev_deadband > 0.0 or config.mag_dev_deadband_dip > 0.0
+        # the soft innovation gate of the heading residual (sigmas; 0 = off)
+        self._innov_gate = config.mag_innovation_gate
         # the magnetic-disturbance gate (mag_gate_norm > 0): thresholds, time limit, rejection count
         self._gate_norm = config.mag_gate_norm
         self._gate_dip = config.mag_gate_dip
@@ -535,6 +545,15 @@ class MultiplicativeFilter(EstimateAccess):
                 rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
             if disturbed:
                 rm = _REJECTED_VARIANCE
+        if self._innov_gate > 0.0 and self._heading_only and rm < _REJECTED_VARIANCE:
+            # soft innovation gate of the heading: its residual's predicted variance (C d)^T P_tt (C d) + rm; a
+            # residual beyond the gate's sigmas inflates rm until it sits on the gate (a lasting error is still
+            # corrected, slowly)
+            v = _fromiter(ha, float, 3)
+            hph = float(_dot(v, _dot(self.P[:3, :3], v)))
+            need = psi_res * psi_res / (self._innov_gate * self._innov_gate) - hph
+            if need > rm:
+                rm = need
         a1, a2, a3 = ha
         p = self.P.tolist()
         if self._heading_only:

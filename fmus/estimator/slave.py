@@ -150,6 +150,9 @@ class AttitudeEKF(ComponentSlave):
                            "grows with max(0, |dn| - mag_dev_deadband)^2 (0 = off)")
         self.add_parameter("mag_dev_deadband_dip", 0.0, "rad", "MEKF, vectors, mag_dev_weight > 0: dead zone of the "
                            "weighting for the averaged dip deviation: max(0, |dd| - mag_dev_deadband_dip)^2 (0 = off)")
+        self.add_parameter("mag_innovation_gate", 0.0, "1", "MEKF, vectors, mag_mode=heading: soft innovation gate "
+                           "of the heading residual in sigmas of its predicted variance; a residual beyond it raises "
+                           "the magnetometer's variance until it sits on the gate (0 = off)")
         self.add_parameter("measurement", "euler", None, "euler (meas_* inputs), accmag (angles from acc_* and "
                            "mag_* by TRIAD) or vectors (the two directions as the measurement)", kind="String")
         self.add_parameter("mag_mode", "full", None, "vectors: full (the magnetometer direction, 3 components) or "
@@ -341,7 +344,8 @@ def estimator_from_parameters(values) -> AttitudeEstimator:
         gyro_scale_sigma=get("gyro_scale_sigma"), acc_lp_samples=get("acc_lp_samples"),
         acc_lp_filter=get("acc_lp_filter"), mag_ref_samples=get("mag_ref_samples"),
         mag_gate_norm=get("mag_gate_norm"), mag_gate_dip=get("mag_gate_dip"), mag_gate_samples=get("mag_gate_samples"),
-        mag_dev_deadband=get("mag_dev_deadband"), mag_dev_deadband_dip=get("mag_dev_deadband_dip"))
+        mag_dev_deadband=get("mag_dev_deadband"), mag_dev_deadband_dip=get("mag_dev_deadband_dip"),
+        mag_innovation_gate=get("mag_innovation_gate"))
     euler0 = [require_finite(f"{name}0", get(f"{name}0")) for name in _ANGLES]
     b0 = [get(f"b0_{a}") for a in _AXES]
     m_ref = tuple(require_finite(f"m_ref_{a}", get(f"m_ref_{a}")) for a in "ned")

@@ -549,8 +549,10 @@ class MultiplicativeFilter(EstimateAccess):
             # soft innovation gate of the heading: its residual's predicted variance (C d)^T P_tt (C d) + rm; a
             # residual beyond the gate's sigmas inflates rm until it sits on the gate (a lasting error is still
             # corrected, slowly)
-            v = _fromiter(ha, float, 3)
-            hph = float(_dot(v, _dot(self.P[:3, :3], v)))
+            a1, a2, a3 = ha
+            p0, p1, p2 = self.P[:3, :3].tolist()
+            hph = (a1 * (a1 * p0[0] + a2 * p0[1] + a3 * p0[2]) + a2 * (a1 * p1[0] + a2 * p1[1] + a3 * p1[2])
+                   + a3 * (a1 * p2[0] + a2 * p2[1] + a3 * p2[2]))
             need = psi_res * psi_res / (self._innov_gate * self._innov_gate) - hph
             if need > rm:
                 rm = need

@@ -26,6 +26,7 @@ ended the simulation); no FMU is stepped beyond the stop time.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import threading
 import time as _time
@@ -257,35 +258,44 @@ class _Recorder:
         self.sinks = list(sinks)
         self.keep_rows = keep_rows
         self.streaming = self.writer is not None or bool(self.sinks) or not keep_rows
-        self._plans = self._make_plans(numeric)
+        self._copies, self._gathers = self._make_plans(numeric)
+        self._chunk_view = None  # the last chunk as a flat memoryview (rows are filled through it)
         self._strings = [(values, index) for _, values, index in strings]
         self._lock = threading.Lock()  # a watchdog may flush while the loop hangs in a step
 
-    def _make_plans(self, numeric: list) -> list:
-        # contiguous runs per buffer: columns [a, b) <- values[c, d); else index arrays
+    def _make_plans(self, numeric: list) -> tuple[list, list]:
+        """``(copies, gathers)``: contiguous runs of columns ``[a, b)`` from a run of a double buffer, as
+        ``(a, b, view of the run)`` (a byte copy per row); the others (index arrays, or int buffers
+        converted to float) as ``(array, columns, indices)`` for numpy."""
         groups: dict[int, tuple] = {}
         for j, (_, values, index) in enumerate(numeric, start=1):
             groups.setdefault(id(values), (values, []))[1].append((j, index))
-        plans = []
+        copies, gathers = [], []
         for values, pairs in groups.values():
-            arr = np.ctypeslib.as_array(values)
             cols = np.array([p[0] for p in pairs])
             idxs = np.array([p[1] for p in pairs])
-            if np.all(np.diff(cols) == 1) and np.all(np.diff(idxs) == 1):
-                plans.append((arr, slice(int(cols[0]), int(cols[-1]) + 1), slice(int(idxs[0]), int(idxs[-1]) + 1)))
+            if np.all(np.diff(cols) == 1) and np.all(np.diff(idxs) == 1) and values._type_ is ctypes.c_double:
+                a, c = int(cols[0]), int(idxs[0])
+                view = memoryview(values).cast("B").cast("d")
+                copies.append((a, a + len(pairs), view[c:c + len(pairs)]))
             else:
-                plans.append((arr, cols, idxs))
-        return plans
+                gathers.append((np.ctypeslib.as_array(values), cols, idxs))
+        return copies, gathers
 
     def record(self, k: int, t: Optional[float] = None) -> None:
         """The next row, from the buffers, at grid time ``t0 + k h`` (or ``t``: the row of a terminated run)."""
         i = self.rows_done % self.CHUNK
         if i == 0:
             self.chunks.append(np.empty((self.CHUNK, self.width)))
-        row = self.chunks[-1][i]
-        for arr, cs, ix in self._plans:
-            row[cs] = arr[ix]
-        row[0] = self.t0 + k * self.h if t is None else t
+            self._chunk_view = memoryview(self.chunks[-1]).cast("B").cast("d")
+        view, at = self._chunk_view, i * self.width
+        view[at] = self.t0 + k * self.h if t is None else t
+        for a, b, src in self._copies:
+            view[at + a:at + b] = src
+        if self._gathers:
+            row = self.chunks[-1][i]
+            for arr, cs, ix in self._gathers:
+                row[cs] = arr[ix]
         if self._strings:
             self.texts.append([values[i] for values, i in self._strings])
         self.rows_done += 1

@@ -261,6 +261,8 @@ class Slave:
             raise NonFiniteOutputError(f"component {name!r}: output {var} is {float(real_np[bad])!r} at t = {t:.6g} s",
                                        component=name, variable=var, time=t)
 
+        if not calls and not strings and not checked:
+            return _nothing  # a signal table that may show NaN: its values are in place after its step
         if len(calls) == 1 and not strings:
             f, c, vrs, n, values, typ = calls[0]
 
@@ -310,6 +312,8 @@ class Slave:
         calls = self._set_calls()
         set_strings = self._set_strings
 
+        if not moves and not singles and not strings and not calls:
+            return _nothing  # no inputs (a signal table)
         if len(calls) == 1 and not singles and not strings:
             f, c, vrs, n, values, typ = calls[0]
 
@@ -335,6 +339,10 @@ class Slave:
                     dst[di] = src[si]
                 set_strings(t)
         return write
+
+
+def _nothing(t: float) -> None:
+    """The read or write of a slave that has nothing to read or write."""
 
 
 def _typed_view(values) -> memoryview:
@@ -521,7 +529,7 @@ class FmuSlave(Slave):
 
 class TableSlave(Slave):
     """A :class:`SignalTable` in a slave's place: no FMU. Its outputs at ``t`` are the latest sample at
-    or before ``t``; ``step(t, h)`` moves them to ``t + h`` (one memmove of a prepared row)."""
+    or before ``t``; ``step(t, h)`` moves them to ``t + h`` (one copy of a prepared row's bytes)."""
 
     def __init__(self, comp: SignalTable) -> None:
         super().__init__(comp, comp.info)
@@ -542,10 +550,11 @@ class TableSlave(Slave):
         buf = self.outputs.get("Real")
         if buf is not None:
             cols = [list(self.info.variables).index(n) for n in buf.names]
-            self._rows = np.ascontiguousarray(self.comp.values[:, cols])
-            self._src = self._rows.ctypes.data  # the address once: numpy's .ctypes costs microseconds a call
-            self._dst = ctypes.addressof(buf.values)
-            self._nbytes = 8 * buf.n
+            self._rows = np.ascontiguousarray(self.comp.values[:, cols], dtype=float)
+            # the rows and the buffer as flat memoryviews of doubles: showing row k is a slice copy of its bytes
+            self._src = memoryview(self._rows).cast("B").cast("d")
+            self._dst = _typed_view(buf.values)
+            self._width = buf.n
         self._show(t0)
 
     def exit_init(self, t0: float) -> None:
@@ -568,7 +577,8 @@ class TableSlave(Slave):
             k = max(bisect.bisect_right(time, limit) - 1, 0)
         self._k = k
         if self._rows is not None:
-            ctypes.memmove(self._dst, self._src + k * self._nbytes, self._nbytes)
+            n = self._width
+            self._dst[:] = self._src[k * n:k * n + n]
 
     def final_values(self, t: float) -> dict:  # noqa: ARG002
         return dict(zip(self.info.variables, self.comp.values[max(self._k, 0)].tolist()))

@@ -144,6 +144,7 @@ def make_filter(config: FilterConfig, q0=None, euler0=None, b0=None, vectors: Ve
 
 _ZERO3 = (0.0, 0.0, 0.0)
 _ZERO6 = (0.0,) * 6
+_isfinite = math.isfinite
 
 
 class AttitudeEstimator:
@@ -206,26 +207,27 @@ class AttitudeEstimator:
         f = self.filter
         prior = self._prior
         if prior is None:
-            self._prior = (f.state(), self.skipped_updates, self.held_gyro_samples, self._last_gyro)
+            state = f.state()
+            self._prior = (state, self.skipped_updates, self.held_gyro_samples, self._last_gyro)
         else:  # another sample for the same time: start again from the prior
             state, self.skipped_updates, self.held_gyro_samples, self._last_gyro = prior
             f.restore(state)
         gx, gy, gz = sample.gyro
         g = (float(gx), float(gy), float(gz))
-        if math.isfinite(g[0]) and math.isfinite(g[1]) and math.isfinite(g[2]):
+        if _isfinite(g[0]) and _isfinite(g[1]) and _isfinite(g[2]):
             self._last_gyro = g
         else:
             self.held_gyro_samples += 1
             g = self._last_gyro
         self._gyro = g
         residual_args = None
-        mode = self.measurement
-        if mode == "vectors":
-            q_prior = self._prior[0][0]  # the prior's quaternion (the filter is at the prior here)
-            made = f.update_vectors_sample(sample.acc, sample.mag, t)
+        if self.measurement == "vectors":
+            acc, mag = sample.acc, sample.mag
+            made = f.update_vectors_sample(acc, mag, t)
             if made:
                 vr, hr, residual = f.vector_residual, f.heading_residual, None
-                residual_args = (q_prior, tuple(map(float, sample.acc)), tuple(map(float, sample.mag)), self._m_ref)
+                # the prior's quaternion (state[0]) and the readings, for the angles computed when read
+                residual_args = (state[0], tuple(map(float, acc)), tuple(map(float, mag)), self._m_ref)
             else:
                 vr, hr, residual = _ZERO6, 0.0, _ZERO3
         else:

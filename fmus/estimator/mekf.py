@@ -121,6 +121,7 @@ __all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma", "butte
 BIAS_MODELS = ("walk", "markov")
 _dot = np.dot
 _fromiter = np.fromiter
+_isfinite = math.isfinite
 _ONES36 = np.ones(36)
 #: the magnetometer's variance while the disturbance gate rejects it (rad^2): its gain vanishes
 _REJECTED_VARIANCE = 1e12
@@ -315,18 +316,19 @@ class MultiplicativeFilter(EstimateAccess):
         if self._rest_rate > 0.0 and self._rest_check(wx, wy, wz):
             wx, wy, wz = self.corrected_rate(gyro)
         self.w_corrected = (wx, wy, wz)
-        terms = rotation_terms(wx, wy, wz, dt, t)[:4]
-        self._q = rotate(self._q, *terms)
+        c, sx, sy, sz, _, _ = rotation_terms(wx, wy, wz, dt, t)
+        self._q = rotate(self._q, c, sx, sy, sz)
         if self._strapdown:
-            self._q_gyro = rotate(self._q_gyro, *terms)
-        Phi, top, Qd, beta = self._propagation_buffers(dt)
+            self._q_gyro = rotate(self._q_gyro, c, sx, sy, sz)
+        Phi, PhiT, top, Qd, beta = self._propagation_buffers(dt)
         # Phi = [[A, -M], [0, beta I]]: its first three rows from floats, the last three fixed for this dt
         top[...] = _transition_rows(wx, wy, wz, dt)
         if self._markov:
             b0 = self._b0
             b = self._b
             self._b = [b0[0] + (b[0] - b0[0]) * beta, b0[1] + (b[1] - b0[1]) * beta, b0[2] + (b[2] - b0[2]) * beta]
-        P = _dot(_dot(Phi, self.P), Phi.T) + Qd
+        P = _dot(_dot(Phi, self.P), PhiT)
+        P += Qd
         if self._scale_var > 0.0:  # gyro scale-factor error: angle noise growing with the rate
             v = self._scale_var * (wx * wx + wy * wy + wz * wz) * (dt * dt if not self._density else dt)
             P[0, 0] += v
@@ -336,8 +338,8 @@ class MultiplicativeFilter(EstimateAccess):
         self._check_covariance(t, "propagation")
 
     def _propagation_buffers(self, dt: float):
-        """``(Phi, top, Qd, beta)`` for ``dt``: ``Phi`` (6x6; its last three rows ``[0, beta I]`` set), a flat
-        view of its first three rows (18), ``Qd`` (6x6) and ``beta``."""
+        """``(Phi, Phi^T, top, Qd, beta)`` for ``dt``: ``Phi`` (6x6; its last three rows ``[0, beta I]`` set), its
+        transpose and a flat view of its first three rows (18; views), ``Qd`` (6x6) and ``beta``."""
         cached_dt, buffers = self._Qd_cache
         if cached_dt != dt:
             beta = math.exp(-dt / self._tau) if self._markov else 1.0
@@ -355,7 +357,7 @@ class MultiplicativeFilter(EstimateAccess):
                 for i in range(3):
                     Qd[i, i] = qg[i]
                     Qd[i + 3, i + 3] = qb[i]
-            buffers = (Phi, Phi.reshape(-1)[:18], Qd, beta)
+            buffers = (Phi, Phi.T, Phi.reshape(-1)[:18], Qd, beta)
             self._Qd_cache = (dt, buffers)
         return buffers
 
@@ -393,7 +395,7 @@ class MultiplicativeFilter(EstimateAccess):
                         0.0, 0.0, 0.0, -k40, 1.0 - k41, -k42, k40, k41, k42,
                         0.0, 0.0, 0.0, -k50, -k51, 1.0 - k52, k50, k51, k52), float, 54).reshape(6, 9)
         self.P = self._joseph_product(Ab, (R, R, R))
-        self._apply(dx, reset_covariance=False)
+        self._apply(dx, None, False)
         self.rest_updates += 1
         return True
 
@@ -671,7 +673,7 @@ class MultiplicativeFilter(EstimateAccess):
             Yp[...] = P
             _dot(_fromiter([-x for h in Ht for x in h], float, 3 * m).reshape(m, 3), P[:3], out=Yh)
             self.P = _dot(_dot(B, Y), B[:, :6].T)
-        self._apply(dx, t, reset_covariance=False)
+        self._apply(dx, t, False)
         self._check_covariance(t, "measurement update")
 
     def _joseph_product(self, Ab: np.ndarray, R_diag) -> np.ndarray:
@@ -680,11 +682,13 @@ class MultiplicativeFilter(EstimateAccess):
         buffers = self._buffers.get(m)
         if buffers is None:
             Z = np.zeros((6 + m, 6 + m))
-            # Z, its P block and its R diagonal (views)
-            buffers = self._buffers[m] = (Z, Z[:6, :6], Z.reshape(-1)[(6 + m) * 6 + 6::7 + m])
-        Z, Zp, Zr = buffers
+            # Z, its P block and its R diagonal (views), and the R written there (a constant R is written once)
+            buffers = self._buffers[m] = [Z, Z[:6, :6], Z.reshape(-1)[(6 + m) * 6 + 6::7 + m], None]
+        Z, Zp, Zr, written = buffers
         Zp[...] = self.P
-        Zr[...] = R_diag
+        if R_diag != written:
+            Zr[...] = R_diag
+            buffers[3] = R_diag
         return _dot(_dot(Ab, Z), Ab.T)
 
     def _short_buffers(self, m: int) -> tuple:
@@ -725,7 +729,7 @@ class MultiplicativeFilter(EstimateAccess):
 
     def _check_covariance(self, t, where: str) -> None:
         P = self.P
-        if not math.isfinite(P.ravel().dot(_ONES36)):  # the sum of the elements: not finite if one is not
+        if not _isfinite(P.ravel().dot(_ONES36)):  # the sum of the elements: not finite if one is not
             raise CovarianceError(f"{_when(t)}the covariance is not finite after the {where}")
         d = P.diagonal().tolist()
         low = min(d)

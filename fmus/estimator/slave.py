@@ -32,6 +32,8 @@ _GYRO = tuple(f"gyro_{a}" for a in _AXES)
 #: the inputs the estimate depends on: the mode is a parameter, so the union of all modes' inputs
 _ESTIMATE_INPUTS = _GYRO + tuple(f"meas_{n}" for n in _ANGLES) + tuple(f"acc_{a}" for a in _AXES) \
     + tuple(f"mag_{a}" for a in _AXES)
+#: the values of those inputs, from the instance dictionary: gyro, Euler angles, accelerometer, magnetometer
+_INPUT_VALUES = operator.itemgetter(*_ESTIMATE_INPUTS)
 #: Chapter-6 initial attitude (SPEC.md section 6), rad
 DEFAULT_EULER0 = tuple(math.radians(v) for v in (-50.0, 28.0, 40.0))
 
@@ -248,15 +250,29 @@ class AttitudeEKF(ComponentSlave):
             offset[part] = at
             at += _PART_SIZE[part]
         index = [offset[_OUTPUT_PART[name][0]] + _OUTPUT_PART[name][1] for name in names]
-        pick = operator.itemgetter(*index) if len(index) > 1 else (lambda flat, i=index[0]: (flat[i],))
         fetch = tuple(_PARTS[part] for part in parts)
+
+        def starts(slave):
+            starts = slave.__dict__["_starts"]
+            return [cast(starts[name]) for name in names]
+
+        if index == list(range(at)):  # whole parts in their order (a host that asks for every output of a group)
+            def getter(slave):
+                out = slave._current()
+                if out is None:
+                    return starts(slave)
+                flat = []
+                for part in fetch:
+                    flat += part(out)
+                return list(map(cast, flat))
+            return getter
+        pick = operator.itemgetter(*index) if len(index) > 1 else (lambda flat, i=index[0]: (flat[i],))
 
         def getter(slave):
             out = slave._current()
             if out is None:
-                starts = slave.__dict__["_starts"]
-                return [cast(starts[name]) for name in names]
-            flat = ()
+                return starts(slave)
+            flat = []
             for part in fetch:
                 flat += part(out)
             return list(map(cast, pick(flat)))
@@ -275,9 +291,8 @@ class AttitudeEKF(ComponentSlave):
             if est is None:
                 return None
             t = d["_t"]
-            out = est.update(Sample((d["gyro_x"], d["gyro_y"], d["gyro_z"]), (d["meas_phi"], d["meas_theta"],
-                                                                              d["meas_psi"]),
-                                    (d["acc_x"], d["acc_y"], d["acc_z"]), (d["mag_x"], d["mag_y"], d["mag_z"])), t)
+            v = _INPUT_VALUES(d)
+            out = est.update(Sample(v[0:3], v[3:6], v[6:9], v[9:12]), t)
             d["_out"] = out
             if not out.update_made and d["_warned_at"] != t:
                 d["_warned_at"] = t

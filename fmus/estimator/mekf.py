@@ -262,13 +262,13 @@ class MultiplicativeFilter(EstimateAccess):
         """What the next update and propagation start from (references: nothing is changed in place)."""
         return FilterState(self._q, self._b, self.P, (self.mag_deviation, self._rate_avg, self.rest_updates,
                                                       self._f_lp, self._q_gyro, self._field_ref,
-                                                      (self._gate_count, self.mag_disturbed, self.mag_reacquired)))
+                                                      self._gate_count, self.mag_disturbed, self.mag_reacquired))
 
     def restore(self, state: FilterState) -> None:
         """Return to a state of :meth:`state`."""
         self._q, self._b, self.P, extra = state
-        self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro, self._field_ref, gate = extra
-        self._gate_count, self.mag_disturbed, self.mag_reacquired = gate
+        (self.mag_deviation, self._rate_avg, self.rest_updates, self._f_lp, self._q_gyro, self._field_ref,
+         self._gate_count, self.mag_disturbed, self.mag_reacquired) = extra
 
     euler_and_sigma = staticmethod(mekf_euler_and_sigma)
 
@@ -320,7 +320,8 @@ class MultiplicativeFilter(EstimateAccess):
         self._q = rotate(self._q, c, sx, sy, sz)
         if self._strapdown:
             self._q_gyro = rotate(self._q_gyro, c, sx, sy, sz)
-        Phi, PhiT, top, Qd, beta = self._propagation_buffers(dt)
+        cached_dt, buffers = self._Qd_cache
+        Phi, PhiT, top, Qd, beta = buffers if cached_dt == dt else self._propagation_buffers(dt)
         # Phi = [[A, -M], [0, beta I]]: its first three rows from floats, the last three fixed for this dt
         top[...] = _transition_rows(wx, wy, wz, dt)
         if self._markov:

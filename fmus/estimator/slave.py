@@ -207,9 +207,6 @@ class AttitudeEKF(ComponentSlave):
         self._estimator = estimator_from_parameters(_Parameters(self))
         self._invalidate()  # from now on the outputs are the estimate (also when no value was set before)
 
-    def inputs_set(self) -> None:
-        self._invalidate()
-
     def _invalidate(self) -> None:
         """The outputs are out of date: forget them (the next get makes the update, :meth:`_current`)."""
         d = self.__dict__
@@ -219,6 +216,8 @@ class AttitudeEKF(ComponentSlave):
             pop = d.pop
             for name in _OUTPUT_NAMES:
                 pop(name, None)
+
+    inputs_set = _invalidate  # every set of an input (one call less per set)
 
     def __getattr__(self, name: str):
         # called only for an attribute that is not there: an output forgotten by _invalidate (pythonfmu's
@@ -303,9 +302,11 @@ class AttitudeEKF(ComponentSlave):
     def step_component(self, current_time: float, step_size: float) -> None:
         if not step_size > 0.0:
             raise ValueError(f"the communication step {step_size} s is not > 0")
-        self._t = float(current_time)
-        self._current()  # the update at current_time, if not made yet for the present inputs
-        self._estimator.propagate(step_size, current_time)
+        d = self.__dict__
+        d["_t"] = float(current_time)
+        if d["_out"] is None:  # the update at current_time, if not made yet for the present inputs
+            self._current()
+        d["_estimator"].propagate(step_size, current_time)
         self._invalidate()
         self._t = current_time + step_size
 

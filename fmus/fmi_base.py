@@ -212,6 +212,14 @@ class ComponentSlave(Fmi2Slave):
                 and getattr(cls, "__getattr__", None) is None
                 and not any(hasattr(type(getattr(cls, n, None)), "__get__") for n in names))
 
+    @classmethod
+    def _plain_stores(cls, names) -> bool:
+        """Whether setting ``names`` on an instance is a plain store in its ``__dict__``: no ``__setattr__`` of
+        the class's own, no property or other data descriptor of those names (a ``__getattr__`` plays no
+        part: it is called by reads only)."""
+        return cls.__setattr__ is object.__setattr__ and not any(hasattr(type(getattr(cls, n, None)), "__set__")
+                                                                 for n in names)
+
     def inputs_set(self) -> None:
         """Called after every ``fmi2SetReal``/``fmi2SetInteger``: a slave whose outputs depend on
         its inputs (direct feedthrough, docs/timing.md) marks them out of date here (override)."""
@@ -231,8 +239,8 @@ class ComponentSlave(Fmi2Slave):
                 super().set_real(vrs, values)  # raises pythonfmu's TypeError for a non-Real reference
                 self.inputs_set()
                 return
-            if type(self)._plain_attributes(names):
-                # plain instance attributes (no property, no __setattr__): setattr is a store in __dict__
+            if type(self)._plain_stores(names):
+                # no property, no __setattr__: setattr is a store in __dict__
                 def setter(obj, values, names=tuple(names)):
                     obj.__dict__.update(zip(names, values))
             else:

@@ -40,7 +40,7 @@ from .errors import CosimError, OrderError, StepTimeoutError, UnknownVariableErr
 from .model_description import NUMERIC, load_fmu_info
 from .ordering import check_order, derive_order
 from .results import open_writer
-from .slaves import InstancePool, Link, Slave, make_slave
+from .slaves import InstancePool, Link, Slave, make_slave, nothing
 from .system import SignalTable, System, split_name
 
 __all__ = ["SimulationOptions", "SimulationResult", "simulate", "Observer", "HangHandler", "ALGORITHMS",
@@ -585,9 +585,10 @@ class _Run:
         record = self.recorder.record
         every = self.options.record_every
         jacobi = self.options.algorithm == "jacobi"
-        after_step = [s.read for s in self.read_after_step]
-        resolve = [(s.write, s.read if s.feedthrough else None) for s in order]
-        writes = [s.write for s in order]
+        after_step = [s.read for s in self.read_after_step if s.read is not nothing]
+        resolve = [(s.write, s.read if s.feedthrough else None) for s in order
+                   if s.write is not nothing or s.feedthrough]
+        writes = [s.write for s in order if s.write is not nothing]
         watch = self.watch
         steps = [_watched_step(s, watch) if watch is not None and s.watched else s.step for s in order]
         for k in range(n_steps + 1):

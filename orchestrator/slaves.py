@@ -39,7 +39,7 @@ from .errors import FmuLoadError, NonFiniteOutputError, StepError
 from .model_description import NUMERIC, FmuInfo, Variable
 from .system import Component, SignalTable
 
-__all__ = ["Buffer", "Slave", "FmuSlave", "TableSlave", "InstancePool", "Link", "make_slave"]
+__all__ = ["Buffer", "Slave", "FmuSlave", "TableSlave", "InstancePool", "Link", "make_slave", "nothing"]
 
 
 class Buffer:
@@ -262,7 +262,7 @@ class Slave:
                                        component=name, variable=var, time=t)
 
         if not calls and not strings and not checked:
-            return _nothing  # a signal table that may show NaN: its values are in place after its step
+            return nothing  # a signal table that may show NaN: its values are in place after its step
         if len(calls) == 1 and not strings:
             f, c, vrs, n, values, typ = calls[0]
 
@@ -313,7 +313,7 @@ class Slave:
         set_strings = self._set_strings
 
         if not moves and not singles and not strings and not calls:
-            return _nothing  # no inputs (a signal table)
+            return nothing  # no inputs (a signal table)
         if len(calls) == 1 and not singles and not strings:
             f, c, vrs, n, values, typ = calls[0]
 
@@ -341,8 +341,8 @@ class Slave:
         return write
 
 
-def _nothing(t: float) -> None:
-    """The read or write of a slave that has nothing to read or write."""
+def nothing(t: float) -> None:
+    """The read or write of a slave that has nothing to read or write (the loop need not call it)."""
 
 
 def _typed_view(values) -> memoryview:

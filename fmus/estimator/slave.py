@@ -251,9 +251,9 @@ class AttitudeEKF(ComponentSlave):
         index = [offset[_OUTPUT_PART[name][0]] + _OUTPUT_PART[name][1] for name in names]
         fetch = tuple(_PARTS[part] for part in parts)
 
-        def starts(slave):
-            starts = slave.__dict__["_starts"]
-            return [cast(starts[name]) for name in names]
+        def starts(slave):  # before initialisation
+            values = slave.__dict__["_starts"]
+            return [cast(values[name]) for name in names]
 
         if index == list(range(at)):  # whole parts in their order (a host that asks for every output of a group)
             def getter(slave):

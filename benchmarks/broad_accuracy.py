@@ -198,8 +198,9 @@ def candidates() -> dict[str, dict]:
     weight. (Probed on trials 01, 07, 15, 18, 28 and 30 and left out: a bias free to learn,
     without the rest detection, worse on the mean of all 21: 2.68 against 2.05 deg; with it and a
     smaller walk, the last two sets.) Then the chosen set with the disturbance gate instead of the
-    weighting (:data:`GATE_GRID`), and with the weighting's dead zone (:data:`DEADBAND_GRID`:
-    ``mag_dev_deadband``, ``mag_dev_deadband_dip``, the weight and ``R_mag``).
+    weighting (:data:`GATE_GRID`), with the weighting's dead zone (:data:`DEADBAND_GRID`:
+    ``mag_dev_deadband``, ``mag_dev_deadband_dip``, the weight and ``R_mag``), and with the soft
+    innovation gate of the heading (:data:`INNOVATION_GRID`: ``mag_innovation_gate`` and ``R_mag``).
     """
     base = dict(MEKF_BASE, heading_decoupled=True, rest_rate=0.0)  # explicit: BenchOptions' defaults are the chosen set
     sd = {"gyro_timing": "end", "acc_lp_filter": "strapdown", "acc_lp_samples": 857.0}
@@ -243,12 +244,22 @@ def candidates() -> dict[str, dict]:
                  f"{band * 100:g} % / {dip_deg:g} deg, R_mag {r_mag:g}")
         grid[label] = {**chosen, "mag_dev_weight": float(weight), "mag_dev_deadband": band,
                        "mag_dev_deadband_dip": math.radians(dip_deg), "R_sigma": (0.003, 0.003, r_mag)}
+    # the soft innovation gate of the heading (mag_innovation_gate, sigmas) on the chosen set, the field weighting
+    # kept: a heading residual beyond the gate is believed less, so that the magnetometer can be believed more
+    # (R_mag below the chosen 0.1: a faster heading) where the field is undisturbed
+    for g, r_mag in INNOVATION_GRID:
+        label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, field weighting 2, innovation gate {g:g} "
+                 f"sigmas, R_mag {r_mag:g}")
+        grid[label] = {**chosen, "mag_innovation_gate": float(g), "R_sigma": (0.003, 0.003, r_mag)}
     return {label: {**base, **extra} for label, extra in grid.items()}
 
 
 #: the dead zone's candidates: (mag_dev_weight, mag_dev_deadband, mag_dev_deadband_dip in deg, R_mag)
 DEADBAND_GRID = ((2.0, 0.06, 3.0, 0.1), (2.0, 0.06, 3.0, 0.07), (5.0, 0.06, 3.0, 0.07), (2.0, 0.04, 2.0, 0.1),
                  (10.0, 0.06, 3.0, 0.1))
+
+#: the innovation gate's candidates: (mag_innovation_gate in sigmas, R_mag)
+INNOVATION_GRID = ((3.0, 0.05), (3.0, 0.03), (4.0, 0.05), (2.5, 0.03), (3.0, 0.02))
 
 #: the gate's candidates: (mag_gate_norm, R_mag, mag_dev_samples: the averaging of the deviations)
 GATE_GRID = ((0.15, 0.1, 500.0), (0.15, 0.07, 500.0), (0.15, 0.05, 500.0), (0.2, 0.07, 500.0), (0.15, 0.07, 15.0),

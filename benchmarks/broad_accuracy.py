@@ -313,7 +313,6 @@ def prefetch(trials, cache: Cache, jobs: int, names=None) -> None:
             print(f"  [{done}/{len(todo)}] {trial} {label}: total {future.result()[0]:.3f}", file=sys.stderr, flush=True)
 
 
-
 def tune(trials, cache: Cache) -> dict:
     """Leave-trials-out selection (module docstring); returns the figures it prints."""
     names = [t[0] for t in trials]

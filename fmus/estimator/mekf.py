@@ -548,17 +548,6 @@ class MultiplicativeFilter(EstimateAccess):
                 rm += self._mag_weight * self._mag_weight * (dn * dn + dd * dd)
             if disturbed:
                 rm = _REJECTED_VARIANCE
-        if self._innov_gate > 0.0 and self._heading_only and rm < _REJECTED_VARIANCE:
-            # soft innovation gate of the heading: its residual's predicted variance (C d)^T P_tt (C d) + rm; a
-            # residual beyond the gate's sigmas inflates rm until it sits on the gate (a lasting error is still
-            # corrected, slowly)
-            a1, a2, a3 = ha
-            p0, p1, p2 = self.P[:3, :3].tolist()
-            hph = (a1 * (a1 * p0[0] + a2 * p0[1] + a3 * p0[2]) + a2 * (a1 * p1[0] + a2 * p1[1] + a3 * p1[2])
-                   + a3 * (a1 * p2[0] + a2 * p2[1] + a3 * p2[2]))
-            need = psi_res * psi_res / (self._innov_gate * self._innov_gate) - hph
-            if need > rm:
-                rm = need
         a1, a2, a3 = ha
         p = self.P.tolist()
         if self._heading_only:
@@ -576,7 +565,14 @@ class MultiplicativeFilter(EstimateAccess):
             x, y, z = G0[2], G1[2], G2[2]
             s33, s43 = a1 * y - a2 * x + ra, -(a1 * x + a2 * y + a3 * z)
             x, y, z = G0[3], G1[3], G2[3]
-            s44 = -(a1 * x + a2 * y + a3 * z) + rm
+            hph = -(a1 * x + a2 * y + a3 * z)  # the heading's predicted variance without R: (C d)^T P_tt (C d)
+            if self._innov_gate > 0.0 and rm < _REJECTED_VARIANCE:
+                # soft innovation gate: a residual beyond the gate's sigmas inflates rm until it sits on the gate
+                # (a lasting error is still corrected, slowly)
+                need = psi_res * psi_res / (self._innov_gate * self._innov_gate) - hph
+                if need > rm:
+                    rm = need
+            s44 = hph + rm
             r = ya + (psi_res,)
             inverse = _inverse_spd4(((s11, s21, s31, s41), (s21, s22, s32, s42), (s31, s32, s33, s43),
                                      (s41, s42, s43, s44)), r)

@@ -259,16 +259,9 @@ class AttitudeEKF(ComponentSlave):
             return [cast(values[name]) for name in names]
 
         if index == list(range(at)):  # whole parts in their order (a host that asks for every output of a group)
-            def getter(slave):
-                out = slave._current()
-                if out is None:
-                    return starts(slave)
-                flat = []
-                for part in fetch:
-                    flat += part(out)
-                return list(map(cast, flat))
-            return getter
-        pick = operator.itemgetter(*index) if len(index) > 1 else (lambda flat, i=index[0]: (flat[i],))
+            pick = None
+        else:
+            pick = operator.itemgetter(*index) if len(index) > 1 else (lambda flat, i=index[0]: (flat[i],))
 
         def getter(slave):
             out = slave._current()
@@ -277,7 +270,7 @@ class AttitudeEKF(ComponentSlave):
             flat = []
             for part in fetch:
                 flat += part(out)
-            return list(map(cast, pick(flat)))
+            return list(map(cast, flat if pick is None else pick(flat)))
         return getter
 
     def _set_fmu_state(self, state: dict) -> None:

@@ -84,6 +84,9 @@ DEFAULT_TIMES_S = {"mag_dev_samples": GATED_MAG_DEV_SAMPLES / BROAD_RATE_HZ, "re
 #: the presets tuned on BROAD recordings (their sigmas are fusion weights chosen at BROAD's rate, not a
 #: sensor's noise): carried to another recording by :func:`adapted_sigmas`
 RECORDING_PRESETS = ("recorded", "gated", "broad")
+#: the rest detection's zero-rate sigma (rad/s) when not given (``BenchOptions.rest_sigma = None``): the estimator's
+#: own, chosen with the BROAD presets (raised for a gyro noisier than they assume: :func:`adapted_sigmas`)
+DEFAULT_REST_SIGMA = 1e-3
 
 #: the files :func:`run_bench` writes into its folder
 BENCH_OUTPUTS = ("results.csv", "summary.json", "attitude_error.png", "quaternion.png", "bias.png", "residuals.png")
@@ -138,7 +141,9 @@ class BenchOptions:
         (:func:`adapted_sigmas`): its measurement sigmas scaled by ``sqrt(f / 285.7 Hz)`` (``f``
         the recording's rate), so that its corrections keep the time constants they were chosen
         with, and its gyro noise raised to the still interval's white noise when the recording's
-        gyro is noisier. No change at BROAD's rate and noise (default True).
+        gyro is noisier (the MEKF's strapdown low-pass, its time not given, then shortened, and
+        its rest detection's zero-rate sigma, ``rest_sigma = None``, raised to that gyro's noise a
+        sample). No change at BROAD's rate and noise (default True).
     gyro_timing : str
         :data:`GYRO_TIMINGS`: ``start`` (the gyro sample stamped ``t_k`` drives the step
         ``[t_k, t_k+1)``, the estimator's zero-order hold), ``end`` (the sample stamped ``t_k``
@@ -172,7 +177,7 @@ class BenchOptions:
     bias_tau: float = 1000.0
     rest_rate: float = 0.02
     rest_samples: Optional[float] = None  # DEFAULT_TIMES_S: 0.35 s (100 samples at BROAD's rate)
-    rest_sigma: float = 1e-3
+    rest_sigma: Optional[float] = None  # DEFAULT_REST_SIGMA (1e-3 rad/s), or raised by adapt_preset
     rest_acc: float = 0.05
     heading_decoupled: bool = True
     gyro_scale_sigma: float = 0.0
@@ -407,7 +412,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                "mag_dev_weight": float(options.mag_dev_weight), "mag_dev_samples": counts["mag_dev_samples"],
                "bias_model": options.bias_model, "bias_tau": float(options.bias_tau),
                "rest_rate": float(options.rest_rate), "rest_samples": counts["rest_samples"],
-               "rest_sigma": float(options.rest_sigma), "rest_acc": float(options.rest_acc),
+               "rest_sigma": float(DEFAULT_REST_SIGMA if options.rest_sigma is None else options.rest_sigma),
+               "rest_acc": float(options.rest_acc),
                "heading_decoupled": int(options.heading_decoupled),
                "gyro_scale_sigma": float(options.gyro_scale_sigma),
                "acc_lp_samples": counts["acc_lp_samples"], "acc_lp_filter": options.acc_lp_filter,
@@ -433,6 +439,8 @@ def estimator_parameters(rec: Recording, options: BenchOptions, al: Optional[Ali
                 p[f"{name}_{i}"] = float(v)
         if adapted["acc_lp_samples"] is not None:
             p["acc_lp_samples"] = adapted["acc_lp_samples"]
+        if adapted["rest_sigma"] is not None:
+            p["rest_sigma"] = adapted["rest_sigma"]
     return p
 
 
@@ -457,9 +465,12 @@ def _adaptation_report(rec: Recording, options: BenchOptions, al: Optional[Align
         report.update({"preset_tuned_on_broad": a["preset"], "rate_scale_of_R": a["rate_scale"],
                        "R_sigma_scaled": a["R_sigma"] is not None, "still_gyro_arw_rad_sqrt_s": a["gyro_arw"],
                        "gyro_noise_raised": a["Q_sigma"] is not None, "broad_rate_hz": BROAD_RATE_HZ,
-                       "recording_rate_hz": 1.0 / h, "acc_lp_shortened": a["acc_lp_samples"] is not None})
+                       "recording_rate_hz": 1.0 / h, "acc_lp_shortened": a["acc_lp_samples"] is not None,
+                       "rest_sigma_raised": a["rest_sigma"] is not None})
         if a["acc_lp_samples"] is not None:
             report["acc_lp_samples_used"] = a["acc_lp_samples"]
+        if a["rest_sigma"] is not None:
+            report["rest_sigma_used"] = a["rest_sigma"]
     return report
 
 
@@ -493,19 +504,26 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
       specific force is seen in a frame integrated from the gyro alone, which wanders by the
       gyro's angle random walk ``q sqrt(T)`` over the filter's time: the shorter time keeps that
       wander at what the preset was tuned for. None otherwise (every BROAD trial).
+    - ``rest_sigma``: with that gyro raised, the MEKF's zero-rate sigma of the rest detection
+      (``rest_rate > 0``, its sigma not given: :data:`DEFAULT_REST_SIGMA`) raised to the still
+      interval's white noise a sample, ``max std`` (rad/s), when that is larger. The zero-rate
+      pseudo-measurement is the gyro sample itself: believed more than its own noise, the rest
+      intervals make the bias surer than their samples can (after the still start, a bias
+      error of the samples' mean held as if it were exact). None otherwise (every BROAD trial).
 
     Returns
     -------
     dict
         ``R_sigma`` and ``Q_sigma`` (tuples as the FMU's ``R_sigma_*``/``Q_sigma_*``, 0 = the
-        preset's; or None: unchanged), ``acc_lp_samples`` (a count, or None: unchanged),
+        preset's; or None: unchanged), ``acc_lp_samples`` (a count, or None: unchanged), ``rest_sigma``
+        (rad/s, or None: unchanged),
         ``rate_scale`` and ``gyro_arw`` (the measured density, or None), and ``preset``: whether
         the preset is one of :data:`RECORDING_PRESETS`.
     """
     from fmus.estimator.tunings import tuning_sigmas
 
     out = {"preset": options.tuning in RECORDING_PRESETS, "R_sigma": None, "Q_sigma": None, "acc_lp_samples": None,
-           "rate_scale": 1.0, "gyro_arw": None}
+           "rest_sigma": None, "rate_scale": 1.0, "gyro_arw": None}
     if not out["preset"]:
         return out
     sig = tuning_sigmas(options.tuning, options.variant)
@@ -525,6 +543,10 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
             if options.variant == "MEKF" and options.acc_lp_filter == "strapdown" and options.acc_lp_samples is None:
                 seconds = DEFAULT_TIMES_S["acc_lp_samples"] * (max(sig.Q_sigma[:3]) / arw) ** 2
                 out["acc_lp_samples"] = float(max(round(seconds / h), 1))
+            white = max(al.still.gyro_std)
+            if (options.variant == "MEKF" and options.rest_rate > 0.0 and options.rest_sigma is None
+                    and white > DEFAULT_REST_SIGMA):
+                out["rest_sigma"] = float(white)
     return out
 
 

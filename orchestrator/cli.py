@@ -577,6 +577,8 @@ def cmd_bench(args) -> int:
             n = adapted["acc_lp_samples_used"]
             what.append(f"strapdown low-pass {n:g} samples ({n / adapted['recording_rate_hz']:.3g} s: shortened "
                         "by the square of the gyro noise's ratio)")
+        if adapted.get("rest_sigma_raised"):
+            what.append(f"zero-rate sigma {adapted['rest_sigma_used']:.3g} rad/s (the still gyro's noise a sample)")
         print(f"preset {s['estimator']['tuning']} (tuned on BROAD) carried to this recording: {'; '.join(what)} "
               "(--no-adapt-preset: as tuned)")
     field = s.get("reference_field")

@@ -536,9 +536,10 @@ def test_a_broad_preset_is_carried_to_another_rate_and_a_noisier_gyro():
 def test_bench_default_at_20_hz_stays_within_a_tenth_of_a_degree_of_the_document_filter(case, rate):
     """The table's own rate (20 Hz), the document's sensor noise (a gyro four times noisier in density
     than the BROAD preset assumes): the bench default carried to the recording (times in seconds, R
-    scaled, the gyro noise from the still interval, the strapdown low-pass shortened for that gyro)
-    is within 0.1 deg of the document's filter (measured 0.088 against 0.052 deg still, 0.125 against
-    0.053 turning; 0.16 and 0.21 before the low-pass was shortened), and has less than half the
+    scaled, the gyro noise from the still interval, the strapdown low-pass shortened and the zero-rate
+    sigma raised for that gyro) is within 0.1 deg of the document's filter (measured 0.092 against 0.052 deg still, 0.115 against
+    0.053 turning; 0.16 and 0.21 before the low-pass was shortened, 0.088 and 0.125 before the zero-rate
+    sigma was raised), and has less than half the
     error of the BROAD preset run as tuned (the counts of BROAD's rate, adapt_preset off: 0.76 and
     0.97 deg)."""
     rec = _document_noise_recording(rate, sample_rate=20.0)
@@ -576,6 +577,49 @@ def test_the_strapdown_low_pass_is_shortened_for_a_noisier_gyro():
     al, _ = align_recording(quiet, BenchOptions())
     assert adapted_sigmas(quiet, BenchOptions(), al)["acc_lp_samples"] is None
     assert not _adaptation_report(quiet, BenchOptions(), al)["acc_lp_shortened"]
+
+
+def test_the_zero_rate_sigma_is_raised_for_a_noisier_gyro():
+    """adapt_preset with a gyro noisier than the preset assumes: the MEKF's rest detection believes the
+    zero-rate pseudo-measurement no more than the still interval's gyro noise a sample (its sigma not
+    given), and the parameters and the summary say so; a sigma given, the rest detection off, another
+    variant, adapt_preset off or a gyro as quiet as BROAD's leave the estimator's 1e-3 rad/s."""
+    from orchestrator.bench import DEFAULT_REST_SIGMA, _adaptation_report, estimator_parameters
+
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, sample_rate=40.0, gyro_sigma=5e-3, seed=4)
+    al, _ = align_recording(rec, BenchOptions())
+    white = max(al.still.gyro_std)
+    assert white > 3.0 * DEFAULT_REST_SIGMA
+    assert adapted_sigmas(rec, BenchOptions(), al)["rest_sigma"] == white
+    assert estimator_parameters(rec, BenchOptions(), al)["rest_sigma"] == white
+    report = _adaptation_report(rec, BenchOptions(), al)
+    assert report["rest_sigma_raised"] and report["rest_sigma_used"] == white
+    for left in (BenchOptions(rest_sigma=2e-3), BenchOptions(rest_rate=0.0), BenchOptions("FKEqb", "vectors", "gated"),
+                 BenchOptions(adapt_preset=False)):
+        assert left.adapt_preset is False or adapted_sigmas(rec, left, al)["rest_sigma"] is None
+        expected = 2e-3 if left.rest_sigma is not None else DEFAULT_REST_SIGMA
+        assert estimator_parameters(rec, left, al)["rest_sigma"] == expected
+    quiet = synthesize_recording(duration_s=6.0, still_s=3.0, seed=4)  # BROAD's rate and a BROAD-like gyro
+    al, _ = align_recording(quiet, BenchOptions())
+    assert max(al.still.gyro_std) > DEFAULT_REST_SIGMA  # a sample noisier than 1e-3, but the density as BROAD's
+    assert adapted_sigmas(quiet, BenchOptions(), al)["rest_sigma"] is None
+    assert estimator_parameters(quiet, BenchOptions(), al)["rest_sigma"] == DEFAULT_REST_SIGMA
+    assert not _adaptation_report(quiet, BenchOptions(), al)["rest_sigma_raised"]
+
+
+def test_the_raised_zero_rate_sigma_lets_the_bias_be_learnt_in_a_turn_at_100_hz():
+    """The slow rotation at 100 Hz with the document's noise (a gyro 3.3 times noisier a sample than
+    the 1e-3 rad/s the rest detection assumes): with the zero-rate sigma raised to the gyro's noise
+    the bias is not held after the still start as if it were exact, and the turn's total RMSE is
+    lower (measured 0.151 against 0.192 deg; still not within 0.1 deg of the document's filter,
+    0.036: docs/bench.md)."""
+    from orchestrator.bench import DEFAULT_REST_SIGMA
+
+    rec = _document_noise_recording((0.01, -0.01, 0.05), sample_rate=100.0)
+    raised = _total_rmse(rec, BenchOptions())
+    held = _total_rmse(rec, BenchOptions(rest_sigma=DEFAULT_REST_SIGMA))
+    print(f"\nslow rotation at 100 Hz: total RMSE zero-rate sigma raised {raised:.3f} deg, 1e-3 rad/s {held:.3f} deg")
+    assert raised < 0.85 * held
 
 
 def test_bench_default_is_the_tuned_set_of_the_accuracy_benchmark():

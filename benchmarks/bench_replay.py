@@ -7,8 +7,10 @@ the replay time (master + estimator FMU with the bench's defaults: FKEqb, vector
 gated, field-deviation weighting; the bench's recorded columns; instantiation included), fed
 by the master's signal table (the default) and by the RecordingPlayer FMU, the whole
 ``run_bench`` time (reading, self-alignment, replay, errors, results.csv;
-no plots), and the core alone on the same data. Best of 3 (the machine is shared). The
-target is the replay under 5 s.
+no plots), and the core alone on the same data; and beside them the bench default before issue
+#19 (FKEqb, vectors, the gated preset, the field weighting 2 / 500: what "still under 5 s" was
+said of), replayed the same way on the same machine. Best of 3, interleaved (the machine is
+shared). The target is the replay under 5 s.
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ def main(argv=None) -> int:
         # the bench command's defaults, but the gyro timing the player FMU can replay (``end``, BROAD's, is
         # a shift of the gyro column that only the signal table makes): the same arithmetic per sample
         options = BenchOptions(gyro_timing="start")
+        before = BenchOptions("FKEqb", "vectors", "gated", mag_dev_weight=2.0, mag_dev_samples=500.0,
+                              gyro_timing="start", heading_decoupled=False, acc_lp_samples=1.0,
+                              acc_lp_filter="direction", rest_rate=0.0)
         rec = read_recording(path)
         al, _ = align_recording(rec, options)
         core = math.inf
@@ -55,12 +60,13 @@ def main(argv=None) -> int:
         ensure_built(Path(tmp) / "fmus", components=("player", "estimator"))
         best = {}
         for _ in range(3):  # interleaved, so that both sources see the same machine
-            for source in ("table", "fmu"):
-                out = run_bench(path, Path(tmp) / "out", replace(options, source=source), fmu_dir=Path(tmp) / "fmus",
-                                plots=False)
+            for key, run_options in (("table", replace(options, source="table")),
+                                     ("fmu", replace(options, source="fmu")),
+                                     ("before", replace(before, source="table"))):
+                out = run_bench(path, Path(tmp) / "out", run_options, fmu_dir=Path(tmp) / "fmus", plots=False)
                 s = out.summary
-                if source not in best or s["replay_wall_time_s"] < best[source]["replay_wall_time_s"]:
-                    best[source] = s
+                if key not in best or s["replay_wall_time_s"] < best[key]["replay_wall_time_s"]:
+                    best[key] = s
     first = best["table"]
     n = first["samples"]
     print(f"{path.name}: {n} samples, {first['timing']['duration_s']:.1f} s at {first['timing']['sample_rate_hz']:.1f} Hz; "
@@ -71,6 +77,10 @@ def main(argv=None) -> int:
         print(f"  replay, {label}: {b['replay_wall_time_s']:.2f} s ({b['replay_wall_time_s'] / n * 1e6:.0f} us/sample); "
               f"whole bench run (read, align, replay, errors, results.csv) {b['total_wall_time_s']:.2f} s")
     print(f"  core alone (no FMI): {core:.2f} s ({core / n * 1e6:.0f} us/sample)")
+    b = best["before"]
+    print(f"  the bench default before #19 ({before.variant} {before.measurement} {before.tuning}, field weighting), "
+          f"signal table: replay {b['replay_wall_time_s']:.2f} s ({b['replay_wall_time_s'] / n * 1e6:.0f} us/sample) "
+          "on this machine")
     print(f"  target: replay < 5 s: {'met' if first['replay_wall_time_s'] < 5.0 else 'NOT met'} (default); "
           f"{'met' if best['fmu']['replay_wall_time_s'] < 5.0 else 'NOT met'} (player FMU)")
     return 0

@@ -200,7 +200,8 @@ def candidates() -> dict[str, dict]:
     smaller walk, the last two sets.) Then the chosen set with the disturbance gate instead of the
     weighting (:data:`GATE_GRID`), with the weighting's dead zone (:data:`DEADBAND_GRID`:
     ``mag_dev_deadband``, ``mag_dev_deadband_dip``, the weight and ``R_mag``), and with the soft
-    innovation gate of the heading (:data:`INNOVATION_GRID`: ``mag_innovation_gate`` and ``R_mag``).
+    innovation gate of the heading (:data:`INNOVATION_GRID`: ``mag_innovation_gate`` and ``R_mag``), and with
+    the dead zone and the innovation gate together and a faster heading (:data:`ZONE_INNOVATION_GRID`).
     """
     base = dict(MEKF_BASE, heading_decoupled=True, rest_rate=0.0)  # explicit: BenchOptions' defaults are the chosen set
     sd = {"gyro_timing": "end", "acc_lp_filter": "strapdown", "acc_lp_samples": 857.0}
@@ -251,6 +252,14 @@ def candidates() -> dict[str, dict]:
         label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, field weighting 2, innovation gate {g:g} "
                  f"sigmas, R_mag {r_mag:g}")
         grid[label] = {**chosen, "mag_innovation_gate": float(g), "R_sigma": (0.003, 0.003, r_mag)}
+    # the dead zone and the innovation gate together with a faster heading (the sixth round): the zone believes
+    # the few-percent fields of 04 and 08 as without the weighting, the gate holds what the zone lets through
+    for weight, band, dip_deg, r_mag, g in ZONE_INNOVATION_GRID:
+        label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, field weighting {weight:g} beyond "
+                 f"{band * 100:g} % / {dip_deg:g} deg, R_mag {r_mag:g}{f', innovation gate {g:g} sigmas' if g else ''}")
+        grid[label] = {**chosen, "mag_dev_weight": float(weight), "mag_dev_deadband": band,
+                       "mag_dev_deadband_dip": math.radians(dip_deg), "R_sigma": (0.003, 0.003, r_mag),
+                       "mag_innovation_gate": float(g)}
     return {label: {**base, **extra} for label, extra in grid.items()}
 
 
@@ -260,6 +269,14 @@ DEADBAND_GRID = ((2.0, 0.06, 3.0, 0.1), (2.0, 0.06, 3.0, 0.07), (5.0, 0.06, 3.0,
 
 #: the innovation gate's candidates: (mag_innovation_gate in sigmas, R_mag)
 INNOVATION_GRID = ((3.0, 0.05), (3.0, 0.03), (4.0, 0.05), (2.5, 0.03), (3.0, 0.02))
+
+#: the sixth round's candidates, the dead zone and the innovation gate together: (mag_dev_weight,
+#: mag_dev_deadband, mag_dev_deadband_dip in deg, R_mag, mag_innovation_gate in sigmas; 0 = no gate)
+ZONE_INNOVATION_GRID = ((2.0, 0.06, 3.0, 0.05, 0.0), (2.0, 0.06, 3.0, 0.03, 0.0), (2.0, 0.06, 3.0, 0.05, 3.0),
+                        (2.0, 0.06, 3.0, 0.03, 3.0), (5.0, 0.06, 3.0, 0.03, 3.0), (10.0, 0.06, 3.0, 0.03, 3.0),
+                        (5.0, 0.04, 2.0, 0.03, 3.0), (10.0, 0.06, 3.0, 0.05, 0.0), (10.0, 0.04, 2.0, 0.03, 3.0),
+                        (5.0, 0.03, 1.5, 0.03, 3.0), (5.0, 0.04, 2.0, 0.05, 3.0), (5.0, 0.04, 2.0, 0.02, 3.0),
+                        (5.0, 0.04, 2.0, 0.03, 2.5), (5.0, 0.04, 2.0, 0.07, 3.0))
 
 #: the gate's candidates: (mag_gate_norm, R_mag, mag_dev_samples: the averaging of the deviations)
 GATE_GRID = ((0.15, 0.1, 500.0), (0.15, 0.07, 500.0), (0.15, 0.05, 500.0), (0.2, 0.07, 500.0), (0.15, 0.07, 15.0),

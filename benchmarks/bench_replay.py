@@ -3,8 +3,8 @@
 Run: ``.venv/bin/python benchmarks/bench_replay.py [RECORDING]``. Without an argument it
 replays BROAD trial 01 (199.3 s, 56 940 samples; Laidig et al. 2021, CC BY 4.0) if present,
 else a synthetic recording of 200 s at 2000/7 Hz (57 001 samples) from our own model. Prints
-the replay time (master + estimator FMU with the bench's defaults: FKEqb, vectors, heading,
-gated, field-deviation weighting; the bench's recorded columns; instantiation included), fed
+the replay time (master + estimator FMU with the bench's defaults: the MEKF, vectors, heading,
+the broad preset, field-deviation weighting; the bench's recorded columns; instantiation included), fed
 by the master's signal table (the default) and by the RecordingPlayer FMU, the whole
 ``run_bench`` time (reading, self-alignment, replay, errors, results.csv;
 no plots), and the core alone on the same data; and beside them the bench default before issue

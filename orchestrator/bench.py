@@ -47,6 +47,7 @@ from typing import Optional
 import numpy as np
 
 from fmus.estimator.alignment import Alignment, self_align
+from fmus.estimator.ekf import FilterConfig
 from fmus.estimator.tunings import GATED_MAG_DEV_SAMPLES, GATED_MAG_DEV_WEIGHT
 from fmus.player.recording import (Recording, hamilton_product, ours_to_reference_quaternion,
                                    read_recording)
@@ -86,7 +87,7 @@ DEFAULT_TIMES_S = {"mag_dev_samples": GATED_MAG_DEV_SAMPLES / BROAD_RATE_HZ, "re
 RECORDING_PRESETS = ("recorded", "gated", "broad")
 #: the rest detection's zero-rate sigma (rad/s) when not given (``BenchOptions.rest_sigma = None``): the estimator's
 #: own, chosen with the BROAD presets (raised for a gyro noisier than they assume: :func:`adapted_sigmas`)
-DEFAULT_REST_SIGMA = 1e-3
+DEFAULT_REST_SIGMA = FilterConfig.rest_sigma
 
 #: the files :func:`run_bench` writes into its folder
 BENCH_OUTPUTS = ("results.csv", "summary.json", "attitude_error.png", "quaternion.png", "bias.png", "residuals.png")

@@ -559,7 +559,7 @@ def cmd_bench(args) -> int:
     s = outcome.summary
     al = s["alignment"]
     print(f"recording {s['recording']}: {s['samples']} samples at {s['timing']['sample_rate_hz']:.4g} Hz "
-          f"({s['timing']['duration_s']:.1f} s); estimator {s['estimator']}")
+          f"({s['timing']['duration_s']:.1f} s); estimator {_estimator_line(s['estimator'])}")
     if al.get("still_interval_s") is not None:
         print(f"self-alignment: still interval {al['still_interval_s']:.2f} s, initial angles "
               f"{_fmt(al['initial_euler_deg'], 2)} deg, gyro bias {_fmt(al['gyro_bias_deg_s'], 4)} deg/s, "
@@ -599,8 +599,14 @@ def cmd_bench(args) -> int:
     if s.get("data_citation"):
         print(f"data: {s['data_citation']}")
     print(f"results: {out / 'results.csv'}\nsummary: {out / 'summary.json'}\nplots:   "
-          + ", ".join(str(out / p) for p in s["plots"]))
+          + (", ".join(str(out / p) for p in s["plots"]) or ("none (--no-plots)" if args.no_plots else "none")))
     return EXIT_OK
+
+
+def _estimator_line(e: dict) -> str:
+    """The bench's estimator in a few words (every parameter is in summary.json's ``estimator``)."""
+    words = [e["variant"], e["measurement"]] + ([e["mag_mode"]] if e["measurement"] == "vectors" else [])
+    return " ".join(words + [f"tuning {e['tuning']}", "(all parameters: summary.json)"])
 
 
 def _show_value(value) -> str:

@@ -304,6 +304,8 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert "RMSE over movement samples [deg]: total" in text and "still interval" in text
+    assert "estimator FKEq accmag tuning broad (all parameters: summary.json)" in text
+    assert "plots:   " + str(tmp_path / "o" / "attitude_error.png") in text
     assert "reference field: declination 0.00 deg (alignment (magnetic north: 0))" in text
     assert "warning:" not in text
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
@@ -318,6 +320,7 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert main(["bench", str(slow), "--out", str(tmp_path / "o3"), "--fmu-dir", str(fmu_dir), "--no-plots"]) == 0
     text = capsys.readouterr().out
     assert "preset broad (tuned on BROAD) carried to this recording: measurement sigmas x 0.374" in text
+    assert "estimator MEKF vectors heading tuning broad" in text and "plots:   none (--no-plots)" in text
     summary = json.loads((tmp_path / "o3" / "summary.json").read_text())
     adapted = summary["preset_adapted"]
     assert adapted["R_sigma_scaled"] and adapted["rate_scale_of_R"] == pytest.approx(math.sqrt(40.0 * 7.0 / 2000.0))

@@ -32,6 +32,19 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
+def _recording_in_degrees(path: Path) -> Path:
+    """A synthetic recording (still start) whose gyro columns were written in deg/s instead of rad/s."""
+    import dataclasses
+
+    import numpy as np
+    from synthetic_recording import synthesize_recording
+
+    from fmus.player.recording import write_recording_csv
+
+    rec = synthesize_recording(duration_s=4.0, still_s=3.0, seed=7)
+    return write_recording_csv(path, dataclasses.replace(rec, gyro=np.degrees(rec.gyro)))
+
+
 def _zip(path: Path, members: dict) -> Path:
     with zipfile.ZipFile(path, "w") as z:
         for name, data in members.items():
@@ -250,6 +263,9 @@ CASES = [
     ("bench-missing", ["bench", "{tmp}/rec.csv"], None, 1, r"does not exist|cannot read|no such"),
     ("bench-garbage", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o"], lambda t: _write(t / "rec.csv", "garbage\n1,2\n"),
      1, r"rec.csv"),
+    ("bench-gyro-in-deg-s", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_in_degrees(t / "rec.csv"), 1,
+     r"rec.csv: no still interval .*if the gyro is in deg/s, convert it to rad/s"),
     ("analyse-missing", ["analyse", "{tmp}/nothing"], None, 1, r"nothing"),
     ("analyse-garbage-parquet", ["analyse", "{tmp}/r.parquet", "--no-probe", "--out", "{tmp}/o"],
      lambda t: _write(t / "r.parquet", "PAR1garbage"), 1, r"r.parquet cannot be read as Parquet"),

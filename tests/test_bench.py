@@ -209,6 +209,20 @@ def test_no_still_interval_is_an_error_naming_it():
     rec = synthesize_recording(duration_s=5.0, still_s=0.0, rate=(0.5, 0.2, 0.1), seed=7)
     with pytest.raises(AlignmentError, match=r"no still interval of at least 1 s"):
         detect_still_interval(rec.gyro, rec.acc, rec.timing()["sample_rate_hz"])
+    with pytest.raises(AlignmentError) as error:
+        detect_still_interval(rec.gyro, rec.acc, rec.timing()["sample_rate_hz"])
+    assert "deg/s" not in str(error.value)  # a table turning from the start: no hint about the gyro's unit
+
+
+def test_a_gyro_in_degrees_per_second_is_named_when_no_still_interval_is_found():
+    """The commonest unit mistake: a still start whose gyro is written in deg/s is 57 times noisier in
+    rad/s than a still gyro can be; the error says that it would be still in deg/s, and how to convert."""
+    rec = synthesize_recording(duration_s=5.0, still_s=3.0, gyro_sigma=2e-3, seed=7)
+    rate = rec.timing()["sample_rate_hz"]
+    assert detect_still_interval(rec.gyro, rec.acc, rate).duration_s >= 2.5
+    with pytest.raises(AlignmentError, match=r"no still interval of at least 1 s.*if the gyro is in deg/s, convert "
+                                             r"it to rad/s \(multiply by pi/180\)"):
+        detect_still_interval(np.degrees(rec.gyro), rec.acc, rate)
 
 
 # -- the filter on a synthetic recording ---------------------------------------------------------------

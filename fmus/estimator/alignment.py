@@ -152,6 +152,25 @@ def detect_still_interval(gyro, acc_g, sample_rate: float, window_s: float = 0.5
     n_windows = len(gyro) // L
     if max_duration_s is not None:
         n_windows = min(n_windows, max(int(max_duration_s * sample_rate) // L, 1))
+    still = _still_windows(gyro, acc, L, n_windows, gyro_std_max, acc_std_max)
+    stop = still * L
+    duration = stop / sample_rate
+    if duration < min_duration_s or stop == 0:
+        hint = ""
+        if _still_windows(np.radians(gyro), acc, L, n_windows, gyro_std_max, acc_std_max) * L / sample_rate >= \
+                max(min_duration_s, window_s):
+            hint = ("; if the gyro is in deg/s, convert it to rad/s (multiply by pi/180): read as deg/s, the start "
+                    "is still")
+        raise AlignmentError(f"no still interval of at least {min_duration_s:g} s at the start of the recording "
+                             f"(still for {duration:.3g} s with gyro std < {gyro_std_max:g} rad/s and accelerometer "
+                             f"std < {acc_std_max:g} g per {window_s:g} s window){hint}")
+    return StillInterval(0, stop, duration, tuple(gyro[:stop].std(axis=0).tolist()),
+                         tuple(acc[:stop].std(axis=0).tolist()))
+
+
+def _still_windows(gyro, acc, L: int, n_windows: int, gyro_std_max: float, acc_std_max: float) -> int:
+    """How many windows of ``L`` samples from the start are still (each window's std and its mean's
+    departure from the first window's below the thresholds, every sample finite)."""
     still = 0
     g0 = a0 = None
     for w in range(n_windows):
@@ -166,14 +185,7 @@ def detect_still_interval(gyro, acc_g, sample_rate: float, window_s: float = 0.5
                 or np.max(np.abs(gm - g0)) >= gyro_std_max or np.max(np.abs(am - a0)) >= acc_std_max):
             break
         still = w + 1
-    stop = still * L
-    duration = stop / sample_rate
-    if duration < min_duration_s or stop == 0:
-        raise AlignmentError(f"no still interval of at least {min_duration_s:g} s at the start of the recording "
-                             f"(still for {duration:.3g} s with gyro std < {gyro_std_max:g} rad/s and accelerometer "
-                             f"std < {acc_std_max:g} g per {window_s:g} s window)")
-    return StillInterval(0, stop, duration, tuple(gyro[:stop].std(axis=0).tolist()),
-                         tuple(acc[:stop].std(axis=0).tolist()))
+    return still
 
 
 def self_align(gyro, acc_g, mag_nT, sample_rate: float, declination: float = 0.0, S_g=None,

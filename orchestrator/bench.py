@@ -49,7 +49,7 @@ import numpy as np
 from fmus.estimator.alignment import Alignment, self_align
 from fmus.estimator.ekf import FilterConfig
 from fmus.estimator.tunings import GATED_MAG_DEV_SAMPLES, GATED_MAG_DEV_WEIGHT
-from fmus.player.recording import (Recording, hamilton_product, ours_to_reference_quaternion,
+from fmus.player.recording import (G0, Recording, hamilton_product, ours_to_reference_quaternion,
                                    read_recording)
 
 from .experiment import json_ready, versions
@@ -286,7 +286,10 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
                             acc_std_max=options.acc_std_max, min_duration_s=options.min_still_s,
                             max_duration_s=options.max_still_s)
         except AlignmentError as exc:
-            raise BenchError(f"{rec.source}: {exc}; run without self-alignment (--no-align) to start from the "
+            keys = [key for key, unit in (("gyro_unit: deg/s", "deg/s"), ("acc_unit: m/s^2", "m/s^2"))
+                    if f"in {unit}" in str(exc)]
+            unit = f" (a CSV recording may declare it instead: {', '.join(repr('# ' + k) for k in keys)})" if keys else ""
+            raise BenchError(f"{rec.source}: {exc}{unit}; run without self-alignment (--no-align) to start from the "
                              "recording's reference attitude") from None
         if rec.mag_reference_nT is not None:
             # the recording declares its field: keep the sensor's own dip and magnitude, take its azimuth
@@ -335,6 +338,8 @@ def fed_gyro(rec: Recording, options: BenchOptions) -> np.ndarray:
 
 #: The magnetometer disagrees with the reference field when its magnitude (median over the recording, or the
 #: still interval's against a field the recording declares) departs by more than this fraction ...
+#: how far from 1 g the accelerometer's magnitude at rest may be before :func:`accelerometer_check` warns
+ACC_NORM_TOLERANCE = 0.1
 FIELD_NORM_TOLERANCE = 0.10
 #: ... or, against a declared field, its dip at rest by more than this (deg)
 FIELD_DIP_TOLERANCE_DEG = 5.0
@@ -386,6 +391,29 @@ def reference_field_report(rec: Recording, al: Alignment) -> tuple[dict, list[st
                             "declination is used, dip and magnitude are the sensor's: check mag_reference and the "
                             "magnetometer's calibration")
     return report, warnings
+
+
+def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
+    """A warning when the accelerometer at rest does not read 1 g (within :data:`ACC_NORM_TOLERANCE`).
+
+    At rest a specific-force sensor reads gravity, 1 g. The directions the filter uses do not
+    depend on the unit, but the rest detection (``|f|`` within ``rest_acc`` of 1 g) and the
+    accelerometer weighting (``acc_norm_weight``) do: a recording in m/s^2 read as g never looks
+    at rest. Over the still interval (the whole recording without one, median).
+    """
+    acc = rec.acc[al.still.start:al.still.stop] if al is not None else rec.acc
+    norms = np.linalg.norm(acc, axis=1)
+    norms = norms[np.isfinite(norms)]
+    if not norms.size:
+        return []
+    g = float(np.median(norms))
+    if abs(g - 1.0) <= ACC_NORM_TOLERANCE:
+        return []
+    hint = (" it looks like m/s^2: declare '# acc_unit: m/s^2' in a CSV recording or divide by 9.80665;"
+            if abs(g / G0 - 1.0) <= ACC_NORM_TOLERANCE else " check acc_unit and the accelerometer's calibration;")
+    where = "at rest" if al is not None else "over the recording"
+    return [f"accelerometer: {where} it reads {g:.4g} g (median magnitude) where gravity is 1 g:{hint} the rest "
+            "detection and the accelerometer weighting compare the magnitude with 1 g"]
 
 
 def _initial_quaternion(rec: Recording, al: Optional[Alignment]) -> tuple:
@@ -649,6 +677,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                          f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
     al, align_report = align_recording(rec, options)
     field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
+    field_warnings = accelerometer_check(rec, al) + field_warnings
     params = estimator_parameters(rec, options, al)
     system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]

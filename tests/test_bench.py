@@ -214,15 +214,51 @@ def test_no_still_interval_is_an_error_naming_it():
     assert "deg/s" not in str(error.value)  # a table turning from the start: no hint about the gyro's unit
 
 
+def test_an_accelerometer_that_does_not_read_1_g_at_rest_is_warned_of(tmp_path, fmu_dir, player_and_estimator):
+    """A recording whose accelerometer is in m/s^2 but read as g (the header says g) runs, since the
+    filter's directions do not depend on the unit, but the rest detection and the weighting do: the
+    bench warns, names the magnitude and the fix, and says it in summary.json; 1 g gives no warning,
+    and 0.5 g a warning without the m/s^2 guess."""
+    import dataclasses
+
+    from orchestrator.bench import accelerometer_check
+
+    rec = synthesize_recording(duration_s=4.0, still_s=3.0, acc_sigma_g=1e-3, seed=7)
+    al, _ = align_recording(rec, BenchOptions())
+    assert accelerometer_check(rec, al) == []
+    ms2 = dataclasses.replace(rec, acc=rec.acc * G0)
+    al, _ = align_recording(ms2, BenchOptions())
+    (warning,) = accelerometer_check(ms2, al)
+    assert warning.startswith("accelerometer: at rest it reads 9.80") and "declare '# acc_unit: m/s^2'" in warning
+    (half,) = accelerometer_check(dataclasses.replace(rec, acc=rec.acc * 0.5), None)
+    assert "over the recording it reads 0.5" in half and "m/s^2" not in half and "check acc_unit" in half
+    out = run_bench(write_recording_csv(tmp_path / "ms2.csv", ms2), tmp_path / "o", BenchOptions(), fmu_dir=fmu_dir,
+                    plots=False)
+    assert any(w.startswith("accelerometer: at rest it reads 9.80") for w in out.summary["warnings"])
+
+
 def test_a_gyro_in_degrees_per_second_is_named_when_no_still_interval_is_found():
-    """The commonest unit mistake: a still start whose gyro is written in deg/s is 57 times noisier in
-    rad/s than a still gyro can be; the error says that it would be still in deg/s, and how to convert."""
+    """The commonest unit mistakes: a still start whose gyro is written in deg/s is 57 times noisier in
+    rad/s than a still gyro can be (an accelerometer in m/s^2, 9.8 times in g); the error says that the
+    start would be still so read, and how to convert; the bench adds the CSV header key."""
     rec = synthesize_recording(duration_s=5.0, still_s=3.0, gyro_sigma=2e-3, seed=7)
+    import dataclasses
+
     rate = rec.timing()["sample_rate_hz"]
     assert detect_still_interval(rec.gyro, rec.acc, rate).duration_s >= 2.5
-    with pytest.raises(AlignmentError, match=r"no still interval of at least 1 s.*if the gyro is in deg/s, convert "
-                                             r"it to rad/s \(multiply by pi/180\)"):
+    with pytest.raises(AlignmentError, match=r"no still interval of at least 1 s.*; if the gyro is in deg/s, convert "
+                                             r"it to rad/s \(multiply by pi/180\): so read, the start is still$"):
         detect_still_interval(np.degrees(rec.gyro), rec.acc, rate)
+    # an accelerometer in m/s^2 whose noise (5e-3 g, 0.05 m/s^2) is above the still threshold read as g
+    with pytest.raises(AlignmentError, match=r"; if the accelerometer is in m/s\^2, convert it to g \(divide by "
+                                             r"9.80665\): so read, the start is still$"):
+        detect_still_interval(rec.gyro, rec.acc * 9.80665, rate)
+    with pytest.raises(AlignmentError, match=r"; if the gyro is in deg/s and the accelerometer in m/s\^2"):
+        detect_still_interval(np.degrees(rec.gyro), rec.acc * 9.80665, rate)
+    ms2 = dataclasses.replace(rec, acc=rec.acc * 9.80665)
+    with pytest.raises(BenchError, match=r"so read, the start is still \(a CSV recording may declare it instead: "
+                                         r"'# acc_unit: m/s\^2'\); run without self-alignment"):
+        align_recording(ms2, BenchOptions())
 
 
 # -- the filter on a synthetic recording ---------------------------------------------------------------

@@ -43,6 +43,10 @@ from ..errors import AirbearingError
 __all__ = ["AlignmentError", "StillInterval", "Alignment", "detect_still_interval", "self_align"]
 
 
+#: standard gravity (m/s^2 in 1 g), to recognise an accelerometer written in m/s^2
+_G0_M_S2 = 9.80665
+
+
 class AlignmentError(AirbearingError, ValueError):
     """No usable still interval at the start of a recording."""
 
@@ -157,10 +161,14 @@ def detect_still_interval(gyro, acc_g, sample_rate: float, window_s: float = 0.5
     duration = stop / sample_rate
     if duration < min_duration_s or stop == 0:
         hint = ""
-        if _still_windows(np.radians(gyro), acc, L, n_windows, gyro_std_max, acc_std_max) * L / sample_rate >= \
-                max(min_duration_s, window_s):
-            hint = ("; if the gyro is in deg/s, convert it to rad/s (multiply by pi/180): read as deg/s, the start "
-                    "is still")
+        for g, a, what in ((np.radians(gyro), acc, "the gyro is in deg/s, convert it to rad/s (multiply by pi/180)"),
+                           (gyro, acc / _G0_M_S2, "the accelerometer is in m/s^2, convert it to g (divide by 9.80665)"),
+                           (np.radians(gyro), acc / _G0_M_S2, "the gyro is in deg/s and the accelerometer in m/s^2, "
+                                                               "convert them to rad/s and g")):
+            if _still_windows(g, a, L, n_windows, gyro_std_max, acc_std_max) * L / sample_rate >= \
+                    max(min_duration_s, window_s):
+                hint = f"; if {what}: so read, the start is still"
+                break
         raise AlignmentError(f"no still interval of at least {min_duration_s:g} s at the start of the recording "
                              f"(still for {duration:.3g} s with gyro std < {gyro_std_max:g} rad/s and accelerometer "
                              f"std < {acc_std_max:g} g per {window_s:g} s window){hint}")

@@ -416,6 +416,69 @@ def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
             "detection and the accelerometer weighting compare the magnitude with 1 g"]
 
 
+def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 0.3) -> dict:
+    """Whether the gyro turns the measured directions as much as they turn (a gyro in the wrong unit).
+
+    Over windows of ``window_s`` the gyro's rotation ``theta = sum w h`` (windows under
+    ``max_angle`` rad, where the first order holds) predicts the change of a body-frame direction
+    ``u``: ``du = -theta x u``. The accelerometer's direction (samples within 5 % of 1 g) and the
+    magnetometer's (within 5 % of its median magnitude) give the measured change; the least-squares
+    slope of measured on predicted is the gyro's scale as the vectors see it: 1 for a gyro in
+    rad/s (0.81-1.05 on the 21 BROAD trials), about 1/57 for one in deg/s read as rad/s (-0.02 to
+    0.10 there, as noisy as the few short windows it leaves), about 57 for one in rad/s read as
+    deg/s. Without enough motion (the slope's standard error above 0.2, or above a fifth of the
+    slope beyond 1) there is no verdict.
+
+    Returns
+    -------
+    dict
+        ``scale`` (or None), ``standard_error``, ``windows`` and ``warnings`` (a list of at most
+        one line: the scale and what to check).
+    """
+    h = rec.timing()["period_s"]
+    L = max(int(round(window_s / h)), 1)
+    n = (len(rec) - 1) // L
+    cs = np.vstack((np.zeros(3), np.cumsum(rec.gyro * h, axis=0)))
+    k0 = np.arange(n) * L
+    k1 = k0 + L
+    theta = cs[k1] - cs[k0]
+    num = den = 0.0
+    preds, changes = [], []
+    for vec, keep in ((rec.acc, np.abs(np.linalg.norm(rec.acc, axis=1) - 1.0) < 0.05),
+                      (rec.mag, None)):
+        norms = np.linalg.norm(vec, axis=1)
+        if keep is None:
+            median = np.nanmedian(norms) if np.any(np.isfinite(norms)) else math.nan
+            keep = np.abs(norms / median - 1.0) < 0.05
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = vec / norms[:, None]
+        ok = (np.all(np.isfinite(theta), axis=1) & np.all(np.isfinite(u[k0]), axis=1)
+              & np.all(np.isfinite(u[k1]), axis=1) & (np.linalg.norm(theta, axis=1) < max_angle) & keep[k0] & keep[k1])
+        preds.append(-np.cross(theta[ok], u[k0][ok]))
+        changes.append(u[k1][ok] - u[k0][ok])
+    p, d = np.vstack(preds), np.vstack(changes)
+    den = float(np.sum(p * p))
+    out = {"scale": None, "standard_error": None, "windows": int(len(p)), "warnings": []}
+    if den <= 0.0 or len(p) < 3:
+        return out
+    scale = float(np.sum(d * p)) / den
+    residual = d - scale * p
+    se = math.sqrt(float(np.sum(residual * residual)) / max(residual.size - 1, 1) / den)
+    out["standard_error"] = se
+    if se > 0.2 * max(1.0, abs(scale)):
+        return out
+    out["scale"] = scale
+    if scale < 0.25:
+        out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
+                               "much as the gyro says (1 for a gyro in rad/s, 0.017 for one in deg/s read as rad/s): "
+                               "if the gyro is in deg/s, declare '# gyro_unit: deg/s' in a CSV recording or convert it "
+                               "to rad/s")
+    elif scale > 4.0:
+        out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
+                               "much as the gyro says (57 for a gyro in rad/s read as deg/s): check gyro_unit")
+    return out
+
+
 def _initial_quaternion(rec: Recording, al: Optional[Alignment]) -> tuple:
     if al is not None:
         return al.q0
@@ -677,7 +740,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                          f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
     al, align_report = align_recording(rec, options)
     field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
-    field_warnings = accelerometer_check(rec, al) + field_warnings
+    gyro_check = gyro_scale_check(rec)
+    field_warnings = accelerometer_check(rec, al) + gyro_check["warnings"] + field_warnings
     params = estimator_parameters(rec, options, al)
     system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]
@@ -719,6 +783,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "alignment": align_report,
         "reference_field": field_report,
         "warnings": field_warnings,
+        "gyro_scale_check": {k: v for k, v in gyro_check.items() if k != "warnings"},
         "algorithm": f"gauss-seidel, order {SOURCES[options.source]}, estimator; step = the recording's period",
         "source": ("signal table in the master (component recording)" if options.source == "table"
                    else "RecordingPlayer FMU (component player)"),

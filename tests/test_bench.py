@@ -237,6 +237,32 @@ def test_an_accelerometer_that_does_not_read_1_g_at_rest_is_warned_of(tmp_path, 
     assert any(w.startswith("accelerometer: at rest it reads 9.80") for w in out.summary["warnings"])
 
 
+def test_a_gyro_in_the_wrong_unit_is_warned_of_from_the_directions_it_turns(tmp_path, fmu_dir, player_and_estimator):
+    """gyro_scale_check: the accelerometer's and magnetometer's directions turn as the gyro says for a
+    gyro in rad/s (slope near 1, no warning), 1/57 as much for one in deg/s read as rad/s, 57 times for
+    the reverse (a warning naming the unit each); a still recording gives no verdict. A deg/s gyro
+    replayed without self-alignment (which would have stopped it) runs, and the summary warns."""
+    import dataclasses
+
+    from orchestrator.bench import gyro_scale_check
+
+    rec = synthesize_recording(duration_s=20.0, still_s=5.0, seed=3)
+    ok = gyro_scale_check(rec)
+    assert ok["warnings"] == [] and abs(ok["scale"] - 1.0) < 0.1
+    degrees = dataclasses.replace(rec, gyro=np.degrees(rec.gyro))
+    check = gyro_scale_check(degrees)
+    assert check["scale"] < 0.25 and "declare '# gyro_unit: deg/s'" in check["warnings"][0]
+    reverse = gyro_scale_check(dataclasses.replace(rec, gyro=np.radians(rec.gyro)))
+    assert reverse["scale"] > 40.0 and "check gyro_unit" in reverse["warnings"][0]
+    still = synthesize_recording(duration_s=6.0, still_s=6.0, seed=7)
+    assert gyro_scale_check(still) == {**gyro_scale_check(still), "scale": None, "warnings": []}
+    out = run_bench(write_recording_csv(tmp_path / "deg.csv", degrees), tmp_path / "o", BenchOptions(align=False),
+                    fmu_dir=fmu_dir, plots=False)
+    assert any(w.startswith("gyro: the accelerometer's and magnetometer's directions turn") for w in
+               out.summary["warnings"])
+    assert out.summary["gyro_scale_check"]["scale"] < 0.25
+
+
 def test_a_gyro_in_degrees_per_second_is_named_when_no_still_interval_is_found():
     """The commonest unit mistakes: a still start whose gyro is written in deg/s is 57 times noisier in
     rad/s than a still gyro can be (an accelerometer in m/s^2, 9.8 times in g); the error says that the

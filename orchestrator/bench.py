@@ -416,16 +416,22 @@ def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
             "detection and the accelerometer weighting compare the magnitude with 1 g"]
 
 
+#: how far beyond the gyro's white noise a window of :func:`gyro_scale_check` must turn to be used
+MOTION_SIGMAS = 5.0
+
+
 def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 0.3) -> dict:
     """Whether the gyro turns the measured directions as much as they turn (a gyro in the wrong unit).
 
     Over windows of ``window_s`` the gyro's rotation ``theta = sum w h`` (windows under
     ``max_angle`` rad, where the first order holds) predicts the change of a body-frame direction
-    ``u``: ``du = -theta x u``. The accelerometer's direction (samples within 5 % of 1 g) and the
+    ``u``: ``du = -theta x u``; only windows that turn more than :data:`MOTION_SIGMAS` times the
+    gyro's white noise (from its sample-to-sample differences) are used, so that a still table's
+    gyro noise, which no direction follows, does not pull the slope to 0. The accelerometer's direction (samples within 5 % of 1 g) and the
     magnetometer's (within 5 % of its median magnitude) give the measured change; the least-squares
     slope of measured on predicted is the gyro's scale as the vectors see it: 1 for a gyro in
     rad/s (0.81-1.05 on the 21 BROAD trials), about 1/57 for one in deg/s read as rad/s (-0.02 to
-    0.10 there, as noisy as the few short windows it leaves), about 57 for one in rad/s read as
+    0.11 there, as noisy as the few short windows it leaves), about 57 for one in rad/s read as
     deg/s. Without enough motion (the slope's standard error above 0.2, or above a fifth of the
     slope beyond 1) there is no verdict.
 
@@ -442,7 +448,13 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     k0 = np.arange(n) * L
     k1 = k0 + L
     theta = cs[k1] - cs[k0]
-    num = den = 0.0
+    # the gyro's white noise (robust, from its sample-to-sample differences) over a window: only windows
+    # that turn well beyond it are used, or a still table's noise, which the directions do not follow,
+    # would pull the slope to 0 (errors in the predictor)
+    diffs = np.diff(rec.gyro, axis=0)
+    diffs = diffs[np.all(np.isfinite(diffs), axis=1)]
+    white = 1.4826 * np.median(np.abs(diffs), axis=0) / math.sqrt(2.0) if len(diffs) else np.full(3, math.inf)
+    moving = np.linalg.norm(theta, axis=1) > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L)
     preds, changes = [], []
     for vec, keep in ((rec.acc, np.abs(np.linalg.norm(rec.acc, axis=1) - 1.0) < 0.05),
                       (rec.mag, None)):
@@ -453,7 +465,8 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
         with np.errstate(invalid="ignore", divide="ignore"):
             u = vec / norms[:, None]
         ok = (np.all(np.isfinite(theta), axis=1) & np.all(np.isfinite(u[k0]), axis=1)
-              & np.all(np.isfinite(u[k1]), axis=1) & (np.linalg.norm(theta, axis=1) < max_angle) & keep[k0] & keep[k1])
+              & np.all(np.isfinite(u[k1]), axis=1) & (np.linalg.norm(theta, axis=1) < max_angle) & moving
+              & keep[k0] & keep[k1])
         preds.append(-np.cross(theta[ok], u[k0][ok]))
         changes.append(u[k1][ok] - u[k0][ok])
     p, d = np.vstack(preds), np.vstack(changes)

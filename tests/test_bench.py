@@ -240,7 +240,8 @@ def test_an_accelerometer_that_does_not_read_1_g_at_rest_is_warned_of(tmp_path, 
 def test_a_gyro_in_the_wrong_unit_is_warned_of_from_the_directions_it_turns(tmp_path, fmu_dir, player_and_estimator):
     """gyro_scale_check: the accelerometer's and magnetometer's directions turn as the gyro says for a
     gyro in rad/s (slope near 1, no warning), 1/57 as much for one in deg/s read as rad/s, 57 times for
-    the reverse (a warning naming the unit each); a still recording gives no verdict. A deg/s gyro
+    the reverse (a warning naming the unit each); a still recording gives no verdict, even with a noisy
+    gyro and quiet vectors. A deg/s gyro
     replayed without self-alignment (which would have stopped it) runs, and the summary warns."""
     import dataclasses
 
@@ -256,6 +257,10 @@ def test_a_gyro_in_the_wrong_unit_is_warned_of_from_the_directions_it_turns(tmp_
     assert reverse["scale"] > 40.0 and "check gyro_unit" in reverse["warnings"][0]
     still = synthesize_recording(duration_s=6.0, still_s=6.0, seed=7)
     assert gyro_scale_check(still) == {**gyro_scale_check(still), "scale": None, "warnings": []}
+    # a still table with the document's noisy gyro and quiet vectors: its gyro noise, which no direction
+    # follows, must not read as a gyro in the wrong unit (the windows used turn beyond the gyro's noise)
+    quiet = _document_noise_recording((0.0, 0.0, 0.0), sample_rate=20.0)
+    assert gyro_scale_check(quiet)["scale"] is None and gyro_scale_check(quiet)["warnings"] == []
     out = run_bench(write_recording_csv(tmp_path / "deg.csv", degrees), tmp_path / "o", BenchOptions(align=False),
                     fmu_dir=fmu_dir, plots=False)
     assert any(w.startswith("gyro: the accelerometer's and magnetometer's directions turn") for w in

@@ -240,11 +240,15 @@ def candidates() -> dict[str, dict]:
     # the dead zone of the field weighting (mag_dev_deadband, mag_dev_deadband_dip) on the chosen set: a field a
     # few percent off the still start's (the motion area of 04 and 08: 4-5 % stronger, 2 deg shallower) is
     # believed as without the weighting, a larger deviation (a magnet; the motion area of 10: 8 %, 3.5-4 deg) not
-    for weight, band, dip_deg, r_mag in DEADBAND_GRID:
+    def zone(weight, band, dip_deg, r_mag, g=0.0):  # the zone's set, and with the innovation gate (g > 0)
         label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, field weighting {weight:g} beyond "
-                 f"{band * 100:g} % / {dip_deg:g} deg, R_mag {r_mag:g}")
+                 f"{band * 100:g} % / {dip_deg:g} deg, R_mag {r_mag:g}{f', innovation gate {g:g} sigmas' if g else ''}")
         grid[label] = {**chosen, "mag_dev_weight": float(weight), "mag_dev_deadband": band,
-                       "mag_dev_deadband_dip": math.radians(dip_deg), "R_sigma": (0.003, 0.003, r_mag)}
+                       "mag_dev_deadband_dip": math.radians(dip_deg), "R_sigma": (0.003, 0.003, r_mag),
+                       **({"mag_innovation_gate": float(g)} if g else {})}
+
+    for entry in DEADBAND_GRID:
+        zone(*entry)
     # the soft innovation gate of the heading (mag_innovation_gate, sigmas) on the chosen set, the field weighting
     # kept: a heading residual beyond the gate is believed less, so that the magnetometer can be believed more
     # (R_mag below the chosen 0.1: a faster heading) where the field is undisturbed
@@ -254,12 +258,8 @@ def candidates() -> dict[str, dict]:
         grid[label] = {**chosen, "mag_innovation_gate": float(g), "R_sigma": (0.003, 0.003, r_mag)}
     # the dead zone and the innovation gate together with a faster heading (the sixth round): the zone believes
     # the few-percent fields of 04 and 08 as without the weighting, the gate holds what the zone lets through
-    for weight, band, dip_deg, r_mag, g in ZONE_INNOVATION_GRID:
-        label = (f"strapdown 2 s, rest detection 0.02 rad/s, bias 5e-4, field weighting {weight:g} beyond "
-                 f"{band * 100:g} % / {dip_deg:g} deg, R_mag {r_mag:g}{f', innovation gate {g:g} sigmas' if g else ''}")
-        grid[label] = {**chosen, "mag_dev_weight": float(weight), "mag_dev_deadband": band,
-                       "mag_dev_deadband_dip": math.radians(dip_deg), "R_sigma": (0.003, 0.003, r_mag),
-                       "mag_innovation_gate": float(g)}
+    for entry in ZONE_INNOVATION_GRID:
+        zone(*entry)
     return {label: {**base, **extra} for label, extra in grid.items()}
 
 

@@ -286,9 +286,8 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
                             acc_std_max=options.acc_std_max, min_duration_s=options.min_still_s,
                             max_duration_s=options.max_still_s)
         except AlignmentError as exc:
-            keys = [key for key, unit in (("gyro_unit: deg/s", "deg/s"), ("acc_unit: m/s^2", "m/s^2"))
-                    if f"in {unit}" in str(exc)]
-            unit = f" (a CSV recording may declare it instead: {', '.join(repr('# ' + k) for k in keys)})" if keys else ""
+            keys = ", ".join(f"'# {sensor}_unit: {unit}'" for sensor, unit in exc.units)
+            unit = f" (a CSV recording may declare it instead: {keys})" if keys else ""
             raise BenchError(f"{rec.source}: {exc}{unit}; run without self-alignment (--no-align) to start from the "
                              "recording's reference attitude") from None
         if rec.mag_reference_nT is not None:
@@ -454,19 +453,17 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     diffs = np.diff(rec.gyro, axis=0)
     diffs = diffs[np.all(np.isfinite(diffs), axis=1)]
     white = 1.4826 * np.median(np.abs(diffs), axis=0) / math.sqrt(2.0) if len(diffs) else np.full(3, math.inf)
-    moving = np.linalg.norm(theta, axis=1) > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L)
+    turned = np.linalg.norm(theta, axis=1)  # NaN where a gyro sample is missing: no window
+    usable = (turned < max_angle) & (turned > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L))
     preds, changes = [], []
-    for vec, keep in ((rec.acc, np.abs(np.linalg.norm(rec.acc, axis=1) - 1.0) < 0.05),
-                      (rec.mag, None)):
+    for vec, reference in ((rec.acc, 1.0), (rec.mag, None)):  # the magnetometer against its median magnitude
         norms = np.linalg.norm(vec, axis=1)
-        if keep is None:
-            median = np.nanmedian(norms) if np.any(np.isfinite(norms)) else math.nan
-            keep = np.abs(norms / median - 1.0) < 0.05
+        if reference is None:
+            reference = np.nanmedian(norms) if np.any(np.isfinite(norms)) else math.nan
         with np.errstate(invalid="ignore", divide="ignore"):
             u = vec / norms[:, None]
-        ok = (np.all(np.isfinite(theta), axis=1) & np.all(np.isfinite(u[k0]), axis=1)
-              & np.all(np.isfinite(u[k1]), axis=1) & (np.linalg.norm(theta, axis=1) < max_angle) & moving
-              & keep[k0] & keep[k1])
+        keep = np.abs(norms / reference - 1.0) < 0.05  # False where not finite
+        ok = usable & keep[k0] & keep[k1]
         preds.append(-np.cross(theta[ok], u[k0][ok]))
         changes.append(u[k1][ok] - u[k0][ok])
     p, d = np.vstack(preds), np.vstack(changes)
@@ -638,7 +635,8 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
         out["rate_scale"] = math.sqrt(ratio)
         out["R_sigma"] = tuple(r * out["rate_scale"] for r in sig.R_sigma)
     if al is not None and options.q_noise == "density":
-        arw = max(al.still.gyro_std) * math.sqrt(h)
+        white = max(al.still.gyro_std)  # the still gyro's white noise a sample, rad/s
+        arw = white * math.sqrt(h)
         out["gyro_arw"] = arw
         if options.variant == "FKEq":
             if 0.5 * arw > max(sig.Q_sigma[:4]):
@@ -648,7 +646,6 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
             if options.variant == "MEKF" and options.acc_lp_filter == "strapdown" and options.acc_lp_samples is None:
                 seconds = DEFAULT_TIMES_S["acc_lp_samples"] * (max(sig.Q_sigma[:3]) / arw) ** 2
                 out["acc_lp_samples"] = float(max(round(seconds / h), 1))
-            white = max(al.still.gyro_std)
             if (options.variant == "MEKF" and options.rest_rate > 0.0 and options.rest_sigma is None
                     and white > DEFAULT_REST_SIGMA):
                 out["rest_sigma"] = float(white)

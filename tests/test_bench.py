@@ -255,12 +255,12 @@ def test_a_gyro_in_the_wrong_unit_is_warned_of_from_the_directions_it_turns(tmp_
     assert check["scale"] < 0.25 and "declare '# gyro_unit: deg/s'" in check["warnings"][0]
     reverse = gyro_scale_check(dataclasses.replace(rec, gyro=np.radians(rec.gyro)))
     assert reverse["scale"] > 40.0 and "check gyro_unit" in reverse["warnings"][0]
-    still = synthesize_recording(duration_s=6.0, still_s=6.0, seed=7)
-    assert gyro_scale_check(still) == {**gyro_scale_check(still), "scale": None, "warnings": []}
+    still = gyro_scale_check(synthesize_recording(duration_s=6.0, still_s=6.0, seed=7))
+    assert still["scale"] is None and still["warnings"] == []
     # a still table with the document's noisy gyro and quiet vectors: its gyro noise, which no direction
     # follows, must not read as a gyro in the wrong unit (the windows used turn beyond the gyro's noise)
-    quiet = _document_noise_recording((0.0, 0.0, 0.0), sample_rate=20.0)
-    assert gyro_scale_check(quiet)["scale"] is None and gyro_scale_check(quiet)["warnings"] == []
+    quiet = gyro_scale_check(_document_noise_recording((0.0, 0.0, 0.0), sample_rate=20.0))
+    assert quiet["scale"] is None and quiet["warnings"] == []
     out = run_bench(write_recording_csv(tmp_path / "deg.csv", degrees), tmp_path / "o", BenchOptions(align=False),
                     fmu_dir=fmu_dir, plots=False)
     assert any(w.startswith("gyro: the accelerometer's and magnetometer's directions turn") for w in

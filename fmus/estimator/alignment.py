@@ -48,7 +48,16 @@ _G0_M_S2 = 9.80665
 
 
 class AlignmentError(AirbearingError, ValueError):
-    """No usable still interval at the start of a recording."""
+    """No usable still interval at the start of a recording.
+
+    ``units``: the units under which the start would have been still, as ``(sensor, unit)``
+    pairs (``("gyro", "deg/s")``, ``("acc", "m/s^2")``; empty when none would), for a caller
+    that can say how its format declares them.
+    """
+
+    def __init__(self, message: str, units: tuple = ()) -> None:
+        super().__init__(message)
+        self.units = tuple(units)
 
 
 @dataclass(frozen=True)
@@ -160,18 +169,20 @@ def detect_still_interval(gyro, acc_g, sample_rate: float, window_s: float = 0.5
     stop = still * L
     duration = stop / sample_rate
     if duration < min_duration_s or stop == 0:
-        hint = ""
-        for g, a, what in ((np.radians(gyro), acc, "the gyro is in deg/s, convert it to rad/s (multiply by pi/180)"),
-                           (gyro, acc / _G0_M_S2, "the accelerometer is in m/s^2, convert it to g (divide by 9.80665)"),
-                           (np.radians(gyro), acc / _G0_M_S2, "the gyro is in deg/s and the accelerometer in m/s^2, "
-                                                               "convert them to rad/s and g")):
+        hint, units = "", ()
+        gyro_deg, acc_ms2 = (("gyro", "deg/s"),), (("acc", "m/s^2"),)
+        for g, a, what, suspect in (
+                (np.radians(gyro), acc, "the gyro is in deg/s, convert it to rad/s (multiply by pi/180)", gyro_deg),
+                (gyro, acc / _G0_M_S2, "the accelerometer is in m/s^2, convert it to g (divide by 9.80665)", acc_ms2),
+                (np.radians(gyro), acc / _G0_M_S2, "the gyro is in deg/s and the accelerometer in m/s^2, convert "
+                                                    "them to rad/s and g", gyro_deg + acc_ms2)):
             if _still_windows(g, a, L, n_windows, gyro_std_max, acc_std_max) * L / sample_rate >= \
                     max(min_duration_s, window_s):
-                hint = f"; if {what}: so read, the start is still"
+                hint, units = f"; if {what}: so read, the start is still", suspect
                 break
         raise AlignmentError(f"no still interval of at least {min_duration_s:g} s at the start of the recording "
                              f"(still for {duration:.3g} s with gyro std < {gyro_std_max:g} rad/s and accelerometer "
-                             f"std < {acc_std_max:g} g per {window_s:g} s window){hint}")
+                             f"std < {acc_std_max:g} g per {window_s:g} s window){hint}", units)
     return StillInterval(0, stop, duration, tuple(gyro[:stop].std(axis=0).tolist()),
                          tuple(acc[:stop].std(axis=0).tolist()))
 

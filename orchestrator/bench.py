@@ -60,7 +60,8 @@ from fmus.errors import AirbearingError
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
-           "magnetic_north_check", "BenchError", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
+           "magnetic_north_check", "BenchError", "sample_rate_check", "MIN_SAMPLE_RATE_HZ", "plot_bench",
+           "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
            "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
@@ -390,6 +391,31 @@ def reference_field_report(rec: Recording, al: Alignment) -> tuple[dict, list[st
                             "declination is used, dip and magnitude are the sensor's: check mag_reference and the "
                             "magnetometer's calibration")
     return report, warnings
+
+
+#: below this sample rate (Hz) the bench warns: an IMU records at 10 Hz or more, a slower clock is most likely
+#: a time column in milliseconds or microseconds read as seconds
+MIN_SAMPLE_RATE_HZ = 5.0
+
+
+def sample_rate_check(rec: Recording) -> list[str]:
+    """A warning when the recording's sample rate is below :data:`MIN_SAMPLE_RATE_HZ`.
+
+    The estimator integrates the gyro over each step, so a clock read 1000 times too slow (a
+    logger's milliseconds as seconds) turns every sample into a rotation 1000 times too large,
+    and runs without another complaint. The hint names the header key that declares the unit
+    (``time_unit``) unless the recording declares one.
+    """
+    timing = rec.timing()
+    rate = timing["sample_rate_hz"]
+    if not rate < MIN_SAMPLE_RATE_HZ:
+        return []
+    declared = (rec.meta or {}).get("time_unit")
+    hint = (f" its time_unit is {declared!r};" if declared else
+            " time is read in seconds: a time column in milliseconds or microseconds needs the header key "
+            "'# time_unit: ms' (or us, ns) in a CSV recording;")
+    return [f"recording: {rate:.3g} Hz, a sample every {timing['period_s']:.3g} s, where an IMU records at 10 Hz or "
+            f"more:{hint} the estimator integrates the gyro over each step"]
 
 
 def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
@@ -751,7 +777,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     al, align_report = align_recording(rec, options)
     field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
     gyro_check = gyro_scale_check(rec)
-    field_warnings = accelerometer_check(rec, al) + gyro_check["warnings"] + field_warnings
+    field_warnings = (sample_rate_check(rec) + accelerometer_check(rec, al) + gyro_check["warnings"]
+                      + field_warnings)
     params = estimator_parameters(rec, options, al)
     system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]

@@ -45,6 +45,19 @@ def _recording_in_degrees(path: Path) -> Path:
     return write_recording_csv(path, dataclasses.replace(rec, gyro=np.degrees(rec.gyro)))
 
 
+def _recording_variant(path: Path, change) -> Path:
+    """The shipped example recording with its text changed by ``change(text)`` (another tool's way of writing it)."""
+    return _write(path, change((ROOT / "orchestrator" / "recordings" / "example.csv").read_text()))
+
+
+def _clock_in_ms(text: str) -> str:
+    """The example recording's time column in milliseconds, its header not saying so."""
+    head, sep, body = text.partition("\ntime,")
+    first, _, rows = body.partition("\n")
+    rows = [f"{float(r.split(',', 1)[0]) * 1000.0!r},{r.split(',', 1)[1]}" for r in rows.splitlines() if r]
+    return head + sep + first + "\n" + "\n".join(rows) + "\n"
+
+
 def _zip(path: Path, members: dict) -> Path:
     with zipfile.ZipFile(path, "w") as z:
         for name, data in members.items():
@@ -266,6 +279,15 @@ CASES = [
     ("bench-gyro-in-deg-s", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
      lambda t: _recording_in_degrees(t / "rec.csv"), 1,
      r"rec.csv: no still interval .*if the gyro is in deg/s, convert it to rad/s"),
+    ("bench-semicolons", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s.replace(",", ";")), 1,
+     r"rec.csv: the header line is separated by semicolons: the format is comma-separated"),
+    ("bench-pandas-index", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s.replace("\ntime,", "\n,time,")), 1,
+     r"rec.csv: column 1 of the header line has no name"),
+    ("bench-clock-in-ms", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", _clock_in_ms), 0,
+     r"warning: recording: 0.05 Hz, a sample every 20 s.*'# time_unit: ms'"),
     ("analyse-missing", ["analyse", "{tmp}/nothing"], None, 1, r"nothing"),
     ("analyse-garbage-parquet", ["analyse", "{tmp}/r.parquet", "--no-probe", "--out", "{tmp}/o"],
      lambda t: _write(t / "r.parquet", "PAR1garbage"), 1, r"r.parquet cannot be read as Parquet"),

@@ -164,6 +164,55 @@ def test_csv_errors_name_the_problem(tmp_path):
         read_recording_csv(p)
 
 
+def test_csv_as_other_tools_write_it(tmp_path):
+    """A spreadsheet's byte-order mark and R's quoted column names are read as the plain file; a clock in
+    ms or us is read by its time_unit; semicolons, tabs and an unnamed column are refused with the fix."""
+    rec = synthesize_recording(duration_s=2.0, still_s=1.0, seed=4)
+    plain = write_recording_csv(tmp_path / "plain.csv", rec)
+    text = plain.read_text()
+    lines = text.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("time,"))
+    (tmp_path / "bom.csv").write_text(text, encoding="utf-8-sig")
+    quoted = lines[:header] + [",".join(f'"{c}"' for c in lines[header].split(","))] + lines[header + 1:]
+    (tmp_path / "quoted.csv").write_text("\n".join(quoted) + "\n")
+    for name in ("bom.csv", "quoted.csv"):
+        back = read_recording_csv(tmp_path / name)
+        np.testing.assert_array_equal(back.time, read_recording_csv(plain).time)
+        np.testing.assert_array_equal(back.mag, read_recording_csv(plain).mag)
+    for unit, scale in (("ms", 1e3), ("us", 1e6)):
+        rows = [",".join([repr(float(v.split(",", 1)[0]) * scale), v.split(",", 1)[1]]) for v in lines[header + 1:]]
+        (tmp_path / "clock.csv").write_text("\n".join(lines[:header] + [f"# time_unit: {unit}", lines[header]] + rows))
+        np.testing.assert_allclose(read_recording_csv(tmp_path / "clock.csv").time, rec.time, rtol=1e-12, atol=1e-15)
+    (tmp_path / "clock.csv").write_text(text.replace("time,", "# time_unit: min\ntime,", 1))
+    with pytest.raises(RecordingError, match=r"time_unit 'min' is not one of s, ms, us"):
+        read_recording_csv(tmp_path / "clock.csv")
+    for mark, what in ((";", "semicolons"), ("\t", "tabs")):
+        (tmp_path / "sep.csv").write_text(text.replace(",", mark))
+        with pytest.raises(RecordingError, match=f"the header line is separated by {what}: the format is comma-sep"):
+            read_recording_csv(tmp_path / "sep.csv")
+    (tmp_path / "index.csv").write_text("\n".join(lines[:header] + ["," + lines[header]] +
+                                                  [f"{k},{v}" for k, v in enumerate(lines[header + 1:])]))
+    with pytest.raises(RecordingError, match=r"column 1 of the header line has no name .*index=False"):
+        read_recording_csv(tmp_path / "index.csv")
+
+
+def test_a_clock_read_1000_times_too_slow_is_warned_about(tmp_path):
+    """A recording whose time column is in ms but read as s (0.05 Hz): a warning naming time_unit; the same
+    recording declared in ms, and a 20-Hz one, give none."""
+    import dataclasses
+
+    from orchestrator.bench import sample_rate_check
+
+    rec = synthesize_recording(duration_s=4.0, still_s=2.0, sample_rate=50.0, seed=1)
+    assert sample_rate_check(rec) == []
+    slow = dataclasses.replace(rec, time=rec.time * 1000.0)
+    (warning,) = sample_rate_check(slow)
+    assert "0.05 Hz, a sample every 20 s" in warning and "'# time_unit: ms'" in warning
+    declared = dataclasses.replace(slow, meta={"time_unit": "s"})
+    assert "its time_unit is 's'" in sample_rate_check(declared)[0]
+    assert sample_rate_check(synthesize_recording(duration_s=4.0, still_s=2.0, sample_rate=20.0, seed=1)) == []
+
+
 def test_csv_magnetometer_in_gauss_and_accelerometer_in_mg(tmp_path):
     """Units many MEMS parts report in: G and mG (1e5 and 100 nT), mg (1e-3 g)."""
     p = tmp_path / "units.csv"

@@ -16,7 +16,8 @@ per sample, comma separated, ``nan`` for a missing value::
     # source: free text
     time,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,q_ref_w,q_ref_x,q_ref_y,q_ref_z,movement
 
-- ``time`` (s) first, increasing; the sample rate is ``1 / median(diff(time))``.
+- ``time`` first, increasing, in s (``time_unit`` s, ms, us or ns: a logger's clock in milliseconds
+  or microseconds is read as such); the sample rate is ``1 / median(diff(time))``.
 - ``gyro_*`` (``gyro_unit`` rad/s or deg/s), ``acc_*`` (``acc_unit`` g or m/s^2, the specific
   force: up at rest), ``mag_*`` (``mag_unit`` nT, uT, G or mG), all in the sensor's (body) axes.
 - Optional reference attitude ``q_ref_w, q_ref_x, q_ref_y, q_ref_z`` (named by component, so
@@ -67,6 +68,7 @@ _S2 = 1.0 / math.sqrt(2.0)
 #: Hamilton quaternion (w, x, y, z) of the NED -> ENU change of coordinates
 Q_NED_TO_ENU = (0.0, _S2, _S2, 0.0)
 
+_TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "\u00b5s": 1e-6, "\u03bcs": 1e-6, "ns": 1e-9}
 _GYRO_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
 _ACC_UNITS = {"g": 1.0, "m/s^2": 1.0 / G0, "m/s2": 1.0 / G0, "mg": 1e-3}
 _MAG_UNITS = {"nT": 1.0, "uT": 1000.0, "\u00b5T": 1000.0, "\u03bcT": 1000.0, "G": 1e5, "gauss": 1e5, "mG": 100.0}
@@ -213,8 +215,15 @@ def _ned_from(frame: str, v) -> tuple:
 # -- CSV ----------------------------------------------------------------------------------------
 
 def _header(path: Path) -> tuple[dict, list[str], int]:
+    """The comment keys, the column names and the number of lines up to the header line.
+
+    Read as other tools write it: a byte-order mark (a spreadsheet's "CSV UTF-8") is not part
+    of the first line, and a name in double quotes (R's ``write.csv``) is the name. A header
+    separated by semicolons or tabs, or a column without a name (a trailing comma, pandas'
+    unnamed index column), is refused with the fix.
+    """
     meta: dict[str, str] = {}
-    with open(path, encoding="utf-8") as f:
+    with open(path, encoding="utf-8-sig") as f:
         for n, line in enumerate(f):
             s = line.strip()
             if not s:
@@ -224,8 +233,25 @@ def _header(path: Path) -> tuple[dict, list[str], int]:
                 if sep:
                     meta[key.strip()] = value.strip()
                 continue
-            return meta, [c.strip() for c in s.split(",")], n + 1
+            columns = [_unquoted(c.strip()) for c in s.split(",")]
+            if len(columns) == 1:
+                for mark, what in ((";", "semicolons"), ("\t", "tabs")):
+                    if mark in s:
+                        raise RecordingError(f"{path}: the header line is separated by {what}: the format is "
+                                             "comma-separated, with a decimal point (write the file with ',' "
+                                             "between values and '.' in numbers)")
+            for j, c in enumerate(columns):
+                if not c:
+                    raise RecordingError(f"{path}: column {j + 1} of the header line has no name (a trailing comma, "
+                                         "or an index column written by pandas' to_csv without index=False): "
+                                         "every column needs a name")
+            return meta, columns, n + 1
     raise RecordingError(f"{path}: no header line of column names")
+
+
+def _unquoted(name: str) -> str:
+    """``"name"`` -> ``name`` (a quoted column name); other names as they are."""
+    return name[1:-1].strip() if len(name) >= 2 and name[0] == name[-1] == '"' else name
 
 
 def _first_bad_row(path: Path, skip: int, columns: list) -> Optional[str]:
@@ -264,7 +290,8 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
     if columns[0] != "time":
         raise RecordingError(f"{path}: the first column must be time, not {columns[0]!r}")
     units = {}
-    for key, table, default in (("gyro_unit", _GYRO_UNITS, "rad/s"), ("acc_unit", _ACC_UNITS, "g"),
+    for key, table, default in (("time_unit", _TIME_UNITS, "s"), ("gyro_unit", _GYRO_UNITS, "rad/s"),
+                                ("acc_unit", _ACC_UNITS, "g"),
                                 ("mag_unit", _MAG_UNITS, "nT")):
         unit = meta.get(key, default)
         if unit not in table:
@@ -283,7 +310,7 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
     if empty:
         raise RecordingError(f"{path}: column(s) {', '.join(empty)} hold no number (nan in every row): "
                              "a recording needs all three sensors")
-    t = col["time"]
+    t = col["time"] * units["time_unit"] if units["time_unit"] != 1.0 else col["time"]
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
         raise RecordingError(f"{path}: time must be finite and strictly increasing")
     frame = meta.get("frame", "NED")

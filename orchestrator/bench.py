@@ -60,8 +60,8 @@ from fmus.errors import AirbearingError
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
-           "magnetic_north_check", "BenchError", "sample_rate_check", "MIN_SAMPLE_RATE_HZ", "plot_bench",
-           "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
+           "magnetic_north_check", "BenchError", "check_estimator_parameters", "sample_rate_check",
+           "MIN_SAMPLE_RATE_HZ", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
            "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
@@ -71,7 +71,29 @@ _AXES = ("x", "y", "z")
 
 
 class BenchError(AirbearingError, ValueError):
-    """A bench run that cannot be made (bad options, or a recording unusable for them)."""
+    """A bench run that cannot be made (bad options, or a recording unusable for them).
+
+    ``parameter`` and ``value`` name the estimator parameter refused, when that is the cause
+    (:func:`check_estimator_parameters`), so that a command line can name its own option.
+    """
+
+    def __init__(self, message: str, parameter: Optional[str] = None, value: object = None,
+                 allowed: Optional[str] = None) -> None:
+        super().__init__(message)
+        self.parameter, self.value, self.allowed = parameter, value, allowed
+
+
+def check_estimator_parameters(params: dict) -> None:
+    """Build the estimator core from a run's FMU parameters in-process: a value out of range is refused
+    before the run, as one :class:`BenchError` naming the parameter, not as the FMU's failed
+    initialisation (the same rules: :func:`fmus.estimator.slave.estimator_from_parameters`)."""
+    from fmus.errors import ParameterError
+    from fmus.estimator.slave import estimator_from_parameters, parameter_starts
+
+    try:
+        estimator_from_parameters({**parameter_starts(), **params})
+    except ParameterError as exc:
+        raise BenchError(f"estimator {exc}", parameter=exc.name, value=exc.value, allowed=exc.allowed) from None
 
 
 #: which step a gyro sample drives (:class:`BenchOptions` ``gyro_timing``)
@@ -765,6 +787,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         the files an earlier run left in ``out_dir`` are removed first, so none is taken for this run's.
     """
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BenchError(f"{out_dir} is a file: the bench writes its results into a folder; name a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in BENCH_OUTPUTS:  # the folder holds one run: nothing of an earlier one beside ours
         (out_dir / name).unlink(missing_ok=True)
@@ -780,19 +804,28 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     field_warnings = (sample_rate_check(rec) + accelerometer_check(rec, al) + gyro_check["warnings"]
                       + field_warnings)
     params = estimator_parameters(rec, options, al)
-    system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     h = timing["period_s"]
     n = len(rec)
+
+    def write_failed(exc: Exception) -> None:
+        failed = {"status": "failed", "error": str(exc), "recording": str(recording), "samples": n, "timing": timing,
+                  "estimator": {k: v for k, v in params.items() if not k.startswith(("S_g_", "b_cal_"))},
+                  "alignment": align_report, "versions": versions()}
+        (out_dir / "summary.json").write_text(json.dumps(json_ready(failed), indent=2) + "\n")
+
+    try:
+        check_estimator_parameters(params)
+    except BenchError as exc:
+        write_failed(exc)
+        raise
+    system = bench_system(Path(recording), params, fmu_dir, options.source, rec, fed_gyro(rec, options))
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
                                     step=h, order=(SOURCES[options.source], "estimator"))
     prepared = time.perf_counter()
     try:
         result = simulate(system, sim_options, outputs=_recorded_outputs(options), observer=observer)
     except AirbearingError as exc:
-        failed = {"status": "failed", "error": str(exc), "recording": str(recording), "samples": n, "timing": timing,
-                  "estimator": {k: v for k, v in params.items() if not k.startswith(("S_g_", "b_cal_"))},
-                  "alignment": align_report, "versions": versions()}
-        (out_dir / "summary.json").write_text(json.dumps(json_ready(failed), indent=2) + "\n")
+        write_failed(exc)
         raise
     replay_s = time.perf_counter() - prepared
     columns = result.as_dict()

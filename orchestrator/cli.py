@@ -534,7 +534,7 @@ def _out_folder(out: Path) -> Path:
 
 
 def cmd_bench(args) -> int:
-    from .bench import BenchOptions, run_bench
+    from .bench import BenchError, BenchOptions, run_bench
 
     options = BenchOptions(variant=args.variant, measurement=args.measurement, tuning=args.tuning,
                            q_noise=args.q_noise, mag_mode=args.mag_mode, mag_dev_weight=args.mag_dev_weight,
@@ -542,6 +542,8 @@ def cmd_bench(args) -> int:
                            record_all=args.record_all, source=args.source, gyro_timing=args.gyro_timing,
                            adapt_preset=not args.no_adapt_preset)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file; --out names a folder (the command writes its files into it)")
     bar: list = []  # (update, close), made at the first sample, when the number of samples is known
 
     def progress(k: int, n: int, t: float) -> None:
@@ -553,6 +555,11 @@ def cmd_bench(args) -> int:
     try:
         outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots,
                             observer=progress)
+    except BenchError as exc:
+        if exc.parameter is not None and exc.parameter in vars(args):  # a value given on this command line
+            raise InputError(f"--{exc.parameter.replace('_', '-')} {exc.value!r} is not allowed: it must be "
+                             f"{exc.allowed}") from None
+        raise
     finally:
         if bar:
             bar[0][1]()

@@ -196,6 +196,42 @@ def test_csv_as_other_tools_write_it(tmp_path):
         read_recording_csv(tmp_path / "index.csv")
 
 
+def test_files_that_are_not_a_csv_recording_say_what_they_are(tmp_path):
+    """A folder, a workbook (zip), a binary file, UTF-16 and Latin-1 text: each one line saying what it is and
+    what to do, none a UnicodeDecodeError (an .xlsx was a traceback)."""
+    import zipfile
+
+    (tmp_path / "trial.mat").mkdir()
+    with zipfile.ZipFile(tmp_path / "book.xlsx", "w") as z:
+        z.writestr("xl/workbook.xml", "<workbook/>")
+    (tmp_path / "bin.csv").write_bytes(b"\x00\x01\x02\x03")
+    (tmp_path / "u16.csv").write_text("time,gyro_x\n0,0\n", encoding="utf-16")
+    (tmp_path / "latin.csv").write_bytes("# source: caf\u00e9\ntime,gyro_x\n".encode("latin-1"))
+    for name, message in (("trial.mat", r"is a folder, not a file: name the recording file"),
+                          ("book.xlsx", r"a zip archive .*export it as CSV"),
+                          ("bin.csv", r"a binary file, not a CSV text file"),
+                          ("u16.csv", r"UTF-16 text: save the CSV as UTF-8"),
+                          ("latin.csv", r"not UTF-8 text .*save the CSV as UTF-8")):
+        with pytest.raises(RecordingError, match=message):
+            read_recording(tmp_path / name)
+    with pytest.raises(RecordingError, match=r"is a folder, not a file"):
+        read_recording_csv(tmp_path)
+
+
+def test_a_bad_option_is_refused_before_the_run_naming_it(tmp_path):
+    """A value the estimator refuses is a BenchError naming the parameter before any FMU is built (not the FMU's
+    failed initialisation); an output path that is a file is refused too."""
+    rec = write_recording_csv(tmp_path / "r.csv", synthesize_recording(duration_s=3.0, still_s=2.0, seed=3))
+    with pytest.raises(BenchError, match=r"estimator parameter mag_dev_weight = -1.0 is not allowed: it must be a "
+                                         r"finite number >= 0") as info:
+        run_bench(rec, tmp_path / "out", BenchOptions(mag_dev_weight=-1.0), fmu_dir=tmp_path / "no-fmus")
+    assert (info.value.parameter, info.value.value) == ("mag_dev_weight", -1.0)
+    assert not (tmp_path / "no-fmus").exists()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(BenchError, match=r"file is a file: the bench writes its results into a folder"):
+        run_bench(rec, tmp_path / "file", BenchOptions())
+
+
 def test_a_clock_read_1000_times_too_slow_is_warned_about(tmp_path):
     """A recording whose time column is in ms but read as s (0.05 Hz): a warning naming time_unit; the same
     recording declared in ms, and a 20-Hz one, give none."""
@@ -466,7 +502,7 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     # a run that fails in the same folder: nothing of the earlier run is left to be taken for its results
     assert main(["bench", str(slow), "--out", str(tmp_path / "o4"), "--fmu-dir", str(fmu_dir), "--no-plots",
                  "--tuning", "nope"]) == 1
-    assert "tuning = 'nope' is not allowed" in capsys.readouterr().err
+    assert "error: --tuning 'nope' is not allowed: it must be one of document" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "o4").iterdir()) == ["summary.json"]
     failed = json.loads((tmp_path / "o4" / "summary.json").read_text())
     assert failed["status"] == "failed" and "tuning = 'nope'" in failed["error"]

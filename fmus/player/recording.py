@@ -214,6 +214,16 @@ def _ned_from(frame: str, v) -> tuple:
 
 # -- CSV ----------------------------------------------------------------------------------------
 
+def _existing_file(path: Union[str, Path]) -> Path:
+    """``path`` if it is a file; else the error that says what it is."""
+    path = Path(path)
+    if path.is_dir():
+        raise RecordingError(f"recording {path} is a folder, not a file: name the recording file (.csv or .mat)")
+    if not path.is_file():
+        raise RecordingError(f"recording {path} does not exist")
+    return path
+
+
 def _header(path: Path) -> tuple[dict, list[str], int]:
     """The comment keys, the column names and the number of lines up to the header line.
 
@@ -223,6 +233,23 @@ def _header(path: Path) -> tuple[dict, list[str], int]:
     unnamed index column), is refused with the fix.
     """
     meta: dict[str, str] = {}
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if head.startswith(b"PK\x03\x04"):
+        raise RecordingError(f"{path}: a zip archive (a spreadsheet workbook such as .xlsx?), not a CSV text file: "
+                             "export it as CSV")
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise RecordingError(f"{path}: UTF-16 text: save the CSV as UTF-8")
+    if b"\x00" in head:
+        raise RecordingError(f"{path}: a binary file, not a CSV text file (a BROAD recording is read by its .mat "
+                             "suffix)")
+    try:
+        return _header_lines(path, meta)
+    except UnicodeDecodeError:
+        raise RecordingError(f"{path}: not UTF-8 text before its header line ends: save the CSV as UTF-8") from None
+
+
+def _header_lines(path: Path, meta: dict) -> tuple[dict, list[str], int]:
     with open(path, encoding="utf-8-sig") as f:
         for n, line in enumerate(f):
             s = line.strip()
@@ -280,9 +307,7 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
     RecordingError
         Naming the file and the missing column, unknown unit or convention, or bad time.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(f"recording {path} does not exist")
+    path = _existing_file(path)
     meta, columns, skip = _header(path)
     missing = [c for c in _REQUIRED if c not in columns]
     if missing:
@@ -392,9 +417,7 @@ def read_broad_mat(path: Union[str, Path]) -> Recording:
     """
     import scipy.io
 
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(f"recording {path} does not exist")
+    path = _existing_file(path)
     try:
         d = scipy.io.loadmat(str(path), squeeze_me=True)
     except Exception as exc:  # scipy raises several types for a bad file

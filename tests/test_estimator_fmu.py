@@ -35,9 +35,12 @@ class _Harness:
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.unzipdir = extract(str(fmu_path), unzipdir=str(unzip_dir))
         self.messages: list[str] = []
+        self.errors: list[str] = []  # the messages logged as fmi2Error or worse
 
         def logger(env, instance, status, category, message):
             self.messages.append((message or b"").decode(errors="replace"))
+            if status >= 3:
+                self.errors.append(self.messages[-1])
 
         self._logger = fmi2CallbackLoggerTYPE(logger)
         self.callbacks = fmi2CallbackFunctions()
@@ -372,17 +375,21 @@ def test_accmag_measurement_through_the_fmu(make_instance, variant):
     ("rest_rate", -0.1),
     ("heading_decoupled", 2),
     ("gyro_scale_sigma", -0.01),
+    ("mag_dev_weight", -1.0),  # a vectors-only weight, refused in the default euler mode too
 ])
 def test_bad_parameter_fails_initialisation_naming_it(harness, make_instance, parameter, value):
     from fmpy.fmi1 import FMICallException
 
     inst = make_instance()
     inst.failed = True
-    before = len(harness.messages)
+    before, errors_before = len(harness.messages), len(harness.errors)
     with pytest.raises(FMICallException, match=r"fmi2ExitInitializationMode failed"):
         inst.initialize(**{parameter: value})
     messages = harness.messages[before:]
     assert any(f"initialisation failed: parameter {parameter} = " in m for m in messages), messages
+    # one error line for the host: the runtime does not repeat what the slave logged (it did: the same text twice)
+    errors = harness.errors[errors_before:]
+    assert len(errors) == 1 and f"parameter {parameter} = " in errors[0], errors
     # the process goes on: a fresh instance initialises and steps
     good = make_instance()
     good.initialize()

@@ -368,8 +368,13 @@ def estimator_from_parameters(values) -> AttitudeEstimator:
     if get("measurement") == "vectors":
         vectors = VectorModel(m_ref=m_ref, mag_mode=get("mag_mode"), acc_norm_weight=get("acc_norm_weight"),
                               mag_dev_weight=get("mag_dev_weight"), mag_dev_samples=get("mag_dev_samples"))
-    elif get("measurement") == "accmag":
-        vectors = VectorModel(m_ref=m_ref)
+    else:
+        # the vectors-only weights are unused here, but a value no mode accepts is refused in every mode (a
+        # value set for a later switch to vectors would otherwise pass silently)
+        VectorModel(mag_mode=get("mag_mode"), acc_norm_weight=get("acc_norm_weight"),
+                    mag_dev_weight=get("mag_dev_weight"), mag_dev_samples=get("mag_dev_samples"))
+        if get("measurement") == "accmag":
+            vectors = VectorModel(m_ref=m_ref)
     return AttitudeEstimator(config, measurement, euler0=euler0, b0=b0, vectors=vectors)
 
 

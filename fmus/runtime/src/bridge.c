@@ -141,10 +141,12 @@ static void log_fmt(const Slave *s, fmi2Status status, const char *category, con
 }
 
 /* Forward the slave's queued LogMsg(status, category, msg) entries and empty the queue. GIL held. */
-static void drain_log(Slave *s)
+/* Pass the slave's queued log messages to the host; how many were errors (fmi2Error or worse). */
+static int drain_log(Slave *s)
 {
+    int errors = 0;
     PyObject *q = s->log_queue;
-    if (!q || !PyList_Check(q) || PyList_GET_SIZE(q) == 0) return;
+    if (!q || !PyList_Check(q) || PyList_GET_SIZE(q) == 0) return 0;
     PyObject *type, *value, *tb;
     PyErr_Fetch(&type, &value, &tb); /* keep a pending exception for the caller */
     Py_ssize_t n = PyList_GET_SIZE(q);
@@ -158,7 +160,10 @@ static void drain_log(Slave *s)
         PyObject *text = msg ? PyObject_Str(msg) : NULL;
         const char *m = text ? PyUnicode_AsUTF8(text) : NULL;
         if (status < fmi2OK || status > fmi2Fatal) status = fmi2OK;
-        if (m) log_msg(s, (fmi2Status)status, c, m);
+        if (m) {
+            log_msg(s, (fmi2Status)status, c, m);
+            if (status >= fmi2Error) errors++;
+        }
         PyErr_Clear();
         Py_XDECREF(st);
         Py_XDECREF(cat);
@@ -168,6 +173,7 @@ static void drain_log(Slave *s)
     PyList_SetSlice(q, 0, n, NULL);
     PyErr_Clear();
     PyErr_Restore(type, value, tb);
+    return errors;
 }
 
 /* The pending Python exception as one line, "Type: message"; cleared. GIL held. */
@@ -209,8 +215,9 @@ static fmi2Status py_error(Slave *s, const char *where)
     char text[1600];
     char *tb = NULL;
     exception_text(text, sizeof text, s->logging_on ? &tb : NULL);
-    drain_log(s);
-    log_fmt(s, fmi2Error, "logStatusError", "%s: %s failed: %s", s->name, where, text);
+    /* a slave that logged the failure itself (fmus/fmi_base.py: one readable line) is not repeated */
+    if (drain_log(s) == 0)
+        log_fmt(s, fmi2Error, "logStatusError", "%s: %s failed: %s", s->name, where, text);
     if (tb) {
         log_msg(s, fmi2OK, "logAll", tb);
         free(tb);

@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fmus.errors import AirbearingError
 from fmus.player.recording import ours_to_reference_quaternion, read_recording
 from orchestrator.bench import BROAD_CITATION, BenchOptions, align_recording, error_rmse, run_core
 
@@ -137,12 +138,24 @@ def rows() -> list[tuple[str, callable]]:
     ]
 
 
+class CacheError(AirbearingError, ValueError):
+    """A ``--cache`` file that cannot hold the scores."""
+
+
 class Cache:
     """(label, trial) -> (total, heading, inclination), kept in a JSON file if one is given."""
 
     def __init__(self, path: Path | None) -> None:
         self.path = Path(path) if path else None
-        self.data: dict = json.loads(self.path.read_text()) if self.path and self.path.is_file() else {}
+        if self.path is not None and self.path.is_dir():
+            raise CacheError(f"--cache {self.path} is a folder: name a JSON file (made if missing)")
+        try:
+            self.data: dict = json.loads(self.path.read_text()) if self.path and self.path.is_file() else {}
+        except (ValueError, UnicodeDecodeError):
+            self.data = None
+        if not isinstance(self.data, dict):
+            raise CacheError(f"--cache {self.path} is not a score cache (a JSON object of this script's): "
+                             "name another file, or delete it to start anew")
 
     def get(self, label: str, trial, run) -> tuple:
         key = trial[0]
@@ -392,7 +405,7 @@ def plot(trials, cache: Cache, path: Path, labels) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="broad_accuracy.py", description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder of the BROAD .mat files")
     ap.add_argument("--cache", type=Path, default=None, help="JSON file keeping the per-trial scores")
     ap.add_argument("--tune", action="store_true", help="run the leave-trials-out selection instead of the table")
@@ -405,8 +418,20 @@ def main(argv=None) -> int:
     if args.jobs < 1:
         ap.error(f"--jobs {args.jobs}: give a number of processes >= 1")
     start = time.perf_counter()
-    trials = load(args.data)
-    cache = Cache(args.cache)
+    if not args.data.is_dir():
+        ap.error(f"--data {args.data} is not a folder: name the folder of the BROAD trials' .mat files")
+    names = trial_names(args.data)
+    if not names or (args.tune and len(names) < 3):
+        print(f"broad_accuracy.py: error: --data {args.data} holds {len(names)} .mat file(s): "
+              f"{'--tune needs at least three (three folds)' if names else 'no BROAD trial'}; name the folder of "
+              "BROAD's .mat trial files (Laidig et al. 2021, doi:10.3390/data6070072)", file=sys.stderr)
+        return 1
+    try:
+        cache = Cache(args.cache)
+        trials = load(args.data, names)
+    except AirbearingError as exc:  # a file that is not a BROAD trial, a cache that is not one
+        print(f"broad_accuracy.py: error: {exc}", file=sys.stderr)
+        return 1
     if args.tune:
         if args.jobs > 1:
             prefetch(trials, cache, args.jobs)

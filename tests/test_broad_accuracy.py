@@ -44,3 +44,31 @@ def test_folds_deal_the_sorted_trials_round_robin():
     folds = ba.folds(names)
     assert [len(f) for f in folds] == [7, 7, 7] and sorted(sum(folds, [])) == names
     assert folds[0][:3] == ["00", "03", "06"]
+
+
+
+def test_bad_data_and_cache_are_one_line_and_an_exit_status(tmp_path, capsys):
+    """A folder without trials (was an empty table and exit 0), a file that is not a trial, a cache that is not
+    one (were tracebacks): one line naming the thing, exit 1 (2 for a --data that is not a folder)."""
+    import re
+
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "01_x.mat").write_bytes(b"not a MATLAB file")
+    (tmp_path / "cache.json").write_text("[1, 2]")
+    cases = [(["--data", str(tmp_path / "empty")], 1, r"holds 0 \.mat file\(s\): no BROAD trial"),
+             (["--data", str(tmp_path / "bad"), "--tune"], 1, r"holds 1 \.mat file\(s\): --tune needs at least three"),
+             (["--data", str(tmp_path / "bad")], 1, r"01_x\.mat: not a MATLAB file scipy can read"),
+             (["--data", str(tmp_path / "bad"), "--cache", str(tmp_path / "cache.json")], 1,
+              r"--cache .*cache\.json is not a score cache"),
+             (["--data", str(tmp_path / "bad"), "--cache", str(tmp_path)], 1, r"--cache .* is a folder"),
+             (["--data", str(tmp_path / "nothing")], 2, r"--data .*nothing is not a folder")]
+    for argv, status, message in cases:
+        try:
+            code = ba.main(argv)
+        except SystemExit as exc:  # argparse's error
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code == status and "Traceback" not in err, (argv, code, err)
+        assert re.search(message, err), (argv, err)
+        assert err.strip().splitlines()[-1].startswith("broad_accuracy.py: error: "), err

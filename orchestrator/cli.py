@@ -204,7 +204,7 @@ def cmd_simulate(args) -> int:
         return EXIT_FAILED
     _print_summary(s)
     print(f"results: {results}\nsummary: {out / 'summary.json'}\nplots:   "
-          + ", ".join(str(out / p) for p in s["plots"]))
+          + (", ".join(str(out / p) for p in s["plots"]) or ("none (--no-plots)" if args.no_plots else "none")))
     return EXIT_OK
 
 

@@ -38,7 +38,7 @@ from typing import Any, Optional
 
 from fmus.errors import AirbearingError
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_quantity", "default_scenario_path", "KEYS",
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_quantity", "QUANTITY_UNITS", "default_scenario_path", "KEYS",
            "keys_table", "read_toml"]
 
 _SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -50,6 +50,8 @@ _UNIT_FACTORS = {
     "rad/s": 1.0,
     "s": 1.0,
 }
+#: the units a scenario value may carry (``"-50 deg"``), converted to SI by :func:`parse_quantity`
+QUANTITY_UNITS = tuple(_UNIT_FACTORS)
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(deg/s|deg|rad/s|rad|s)\s*$")
 
 

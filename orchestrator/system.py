@@ -7,6 +7,7 @@ It holds no FMU instance; :func:`orchestrator.execution.simulate` runs it.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional, Union
@@ -389,9 +390,18 @@ def _check_range(component: str, v: Variable, value: float) -> None:
                                       component=component, variable=v.name)
 
 
+_NUMBER_FIRST = re.compile(r"^\s*[-+]?(\d|\.\d)")
+
+
 def _check_value(component: str, v: Variable, value: Value) -> Value:
     where = dict(component=component, variable=v.name)
     bad = f"{component}.{v.name} is {v.type}; {value!r} ({type(value).__name__}) does not fit"
+    if isinstance(value, str) and v.type == "Real" and _NUMBER_FIRST.match(value):
+        from .scenario import QUANTITY_UNITS
+
+        # a number with a unit the scenario does not read ('-50 degrees', '2.21 kg')
+        bad = (f"{component}.{v.name} is {v.type}{f' in {v.unit}' if v.unit else ''}; {value!r} is not a number: "
+               f"give it in SI, or as a number with one of the units {', '.join(QUANTITY_UNITS)} (as '1.5 deg')")
     if v.type == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise UnknownVariableError(bad, **where)

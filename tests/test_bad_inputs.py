@@ -173,7 +173,11 @@ CASES = [
     ("set-bad-choice", ["simulate", "--set", "estimator.variant=UKF", "--stop-time", "1", "--fmu-dir", "{fmus}",
                         "--out", "{tmp}/o", "--no-plots"], None, 1, r"variant = 'UKF' is not allowed"),
     ("set-bad-unit", ["simulate", "--set", "controller.k_db=1 furlong", "--fmu-dir", "{fmus}"], None, 1,
-     r"controller.k_db is Real; '1 furlong' \(str\) does not fit"),
+     r"controller.k_db is Real in rad; '1 furlong' is not a number: give it in SI, or as a number with one of the "
+     r"units deg, deg/s, rad, rad/s, s"),
+    ("scenario-unit-spelt-out", ["simulate", "{tmp}/s.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "s.toml", 'stop_time = 1\n[parameters]\n"plant.phi0" = "-50 degrees"\n'), 1,
+     r"plant.phi0 is Real in rad; '-50 degrees' is not a number: .*\(as '1.5 deg'\)"),
     # -- output folders ---------------------------------------------------------------------------------
     ("out-is-a-file", ["simulate", "--stop-time", "1", "--out", "{tmp}/f", "--fmu-dir", "{fmus}"],
      lambda t: _write(t / "f", "x"), 1, r"--out .*f is a file; --out names a folder"),

@@ -526,7 +526,8 @@ def _compare_signal(case: RegressionCase, col: str, now_t, now_v, base_t, base_v
 
 
 def _unmatched(case: RegressionCase, run: CaseRun) -> Optional[str]:
-    """A ``compare`` pattern of the case that matches nothing the run has (a typo compares nothing)."""
+    """A ``compare`` pattern of the case that matches nothing the run has (a typo compares nothing), or a signal
+    window outside the run (a window in ms, or past a shortened stop time, compares nothing either)."""
     for what, patterns in (("metrics", case.metrics_compare), ("signals", case.signals_compare)):
         names = run.available.get(what, [])
         for pattern in patterns:
@@ -534,6 +535,16 @@ def _unmatched(case: RegressionCase, run: CaseRun) -> Optional[str]:
                 shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
                 return (f"{what}.compare pattern {pattern!r} matches nothing the run has "
                         f"({what}: {shown or 'none'})")
+    t = run.signals.get("time")
+    if case.signals_compare and t is not None and len(t):
+        t0, t1 = float(t[0]), float(t[-1])
+        windows = [("signals.window", case.signal_default.window)]
+        windows += [(f"signals.tolerance {pattern!r} window", fields.get("window"))
+                    for pattern, fields in case.signal_rules]
+        for what, w in windows:
+            if w is not None and (w[1] < t0 or w[0] > t1):
+                return (f"{what} = [{w[0]:g}, {w[1]:g}] s holds no row of the run ({t0:g} .. {t1:g} s): it would "
+                        "compare nothing; give a window inside the run")
     return None
 
 

@@ -312,6 +312,22 @@ def test_a_compare_pattern_that_matches_nothing_is_an_error_not_a_silent_pass(la
 
 
 @pytest.mark.integration
+def test_a_signal_window_outside_the_run_is_an_error_not_a_silent_pass(lab, built_fmus, fmu_dir, capsys):
+    """A window past the run's end (a window in ms, a shortened stop time) compared no row and passed."""
+    case_file = lab / "cases" / "regress_short.toml"
+    for text, what in (("[signals]\nwindow = [10.0, 20.0]\n", "signals.window = [10, 20] s"),
+                       ('[signals]\ntolerance = { "plant.w_*" = { abs = 1e-6, window = [100.0, 200.0] } }\n',
+                        "signals.tolerance 'plant.w_*' window = [100, 200] s")):
+        _write(case_file, 'scenario = "../scenarios/short.toml"\n' + text)
+        assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 1
+        out = capsys.readouterr().out
+        assert f"short: baseline kept: {what} holds no row of the run (0 .. " in out, out
+        assert not (lab / "cases" / "short.json").exists()
+    _write(case_file, 'scenario = "../scenarios/short.toml"\n[signals]\nwindow = [0.5, 20.0]\n')  # overlapping: fine
+    assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 0
+
+
+@pytest.mark.integration
 def test_case_with_a_swapped_fmu_relative_to_the_case_file(lab, built_fmus, fmu_dir, capsys):
     from orchestrator.regress import builtin_fmu
 

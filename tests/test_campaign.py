@@ -70,6 +70,9 @@ def test_list_repeats_and_keeps_strings():
     ("k_db=1", "must be 'seed' or COMPONENT.VARIABLE=VALUES"),
     ("controller.k_db=uniform(2,1)", "uniform(a, b) needs b > a"),
     ("controller.k_db=1deg:x", "'x' is not a number"),
+    ("plant.J_xx=nan:3", "'nan' is not a finite number: a range or a distribution needs finite numbers"),
+    ("plant.J_xx=uniform(1,inf)", "'inf' is not a finite number"),
+    ("plant.J_xx=linspace(1,nan,3)", "'nan' is not a finite number"),
 ])
 def test_bad_vary_is_refused(spec, message):
     with pytest.raises(CampaignError, match=message.replace("(", r"\(").replace(")", r"\)")):

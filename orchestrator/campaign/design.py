@@ -16,7 +16,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from ..scenario import Scenario, parse_quantity
+from ..scenario import QUANTITY_UNITS, Scenario, parse_quantity
 from ..seeds import SEED_MAX
 
 from fmus.errors import AirbearingError
@@ -56,9 +56,13 @@ def parse_value(text: str) -> Any:
 
 
 def _number(text: str, spec: str) -> float:
+    """A range's or a distribution's number: finite (``nan:3`` made every run fail, one by one)."""
     v = parse_value(text)
     if isinstance(v, str):
-        raise CampaignError(f"--vary {spec!r}: {text.strip()!r} is not a number (units: deg, deg/s, rad, rad/s, s)")
+        raise CampaignError(f"--vary {spec!r}: {text.strip()!r} is not a number (units: {', '.join(QUANTITY_UNITS)})")
+    if not math.isfinite(v):
+        raise CampaignError(f"--vary {spec!r}: {text.strip()!r} is not a finite number: a range or a distribution "
+                            "needs finite numbers")
     return float(v)
 
 

@@ -204,11 +204,16 @@ def test_files_that_are_not_a_csv_recording_say_what_they_are(tmp_path):
     (tmp_path / "trial.mat").mkdir()
     with zipfile.ZipFile(tmp_path / "book.xlsx", "w") as z:
         z.writestr("xl/workbook.xml", "<workbook/>")
+    for name in ("model.fmu", "data.zip"):
+        with zipfile.ZipFile(tmp_path / name, "w") as z:
+            z.writestr("modelDescription.xml", "<fmiModelDescription/>")
     (tmp_path / "bin.csv").write_bytes(b"\x00\x01\x02\x03")
     (tmp_path / "u16.csv").write_text("time,gyro_x\n0,0\n", encoding="utf-16")
     (tmp_path / "latin.csv").write_bytes("# source: caf\u00e9\ntime,gyro_x\n".encode("latin-1"))
     for name, message in (("trial.mat", r"is a folder, not a file: name the recording file"),
                           ("book.xlsx", r"a zip archive .*export it as CSV"),
+                          ("model.fmu", r"an FMU, not a recording: a recording is a CSV text file or a BROAD .mat"),
+                          ("data.zip", r"a zip archive, not a CSV text file: unzip it"),
                           ("bin.csv", r"a binary file, not a CSV text file"),
                           ("u16.csv", r"UTF-16 text: save the CSV as UTF-8"),
                           ("latin.csv", r"not UTF-8 text .*save the CSV as UTF-8")):

@@ -236,8 +236,11 @@ def _header(path: Path) -> tuple[dict, list[str], int]:
     with open(path, "rb") as f:
         head = f.read(4096)
     if head.startswith(b"PK\x03\x04"):
-        raise RecordingError(f"{path}: a zip archive (a spreadsheet workbook such as .xlsx?), not a CSV text file: "
-                             "export it as CSV")
+        suffix = path.suffix.lower()
+        what = ("an FMU, not a recording: a recording is a CSV text file or a BROAD .mat file" if suffix == ".fmu" else
+                "a zip archive, not a CSV text file: unzip it and name the recording in it" if suffix == ".zip" else
+                "a zip archive (a spreadsheet workbook such as .xlsx?), not a CSV text file: export it as CSV")
+        raise RecordingError(f"{path}: {what}")
     if head.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise RecordingError(f"{path}: UTF-16 text: save the CSV as UTF-8")
     if b"\x00" in head:

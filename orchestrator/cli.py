@@ -279,6 +279,9 @@ def cmd_export_ssp(args) -> int:
     from .experiment import build_system
     from .ssp import write_ssp
 
+    if Path(args.output).suffix.lower() in (".toml", ".ssd"):  # the arguments swapped: do not write over a scenario
+        raise InputError(f"the SSP file to write, {args.output}, is a {Path(args.output).suffix} file: the output "
+                         "comes first (airbearing export-ssp OUT.ssp [SCENARIO.toml])")
     scenario = _load(args)
     system, options = build_system(scenario, args.fmu_dir)
     output = _output_file(Path(args.output), "the SSP file", scenario.name + ".ssp")

@@ -179,6 +179,16 @@ def test_csv_as_other_tools_write_it(tmp_path):
         back = read_recording_csv(tmp_path / name)
         np.testing.assert_array_equal(back.time, read_recording_csv(plain).time)
         np.testing.assert_array_equal(back.mag, read_recording_csv(plain).mag)
+    for k, value, message in ((5, "x", r"data row 5 \(t = .* s\) has the same time as the row before it"),
+                              (7, "-1", r"data row 7 \(t = -1.0 s\) has an earlier time than the row before it"),
+                              (3, "nan", r"data row 3 has time nan")):
+        rows = lines[header + 1:]
+        cells = rows[k - 1].split(",")
+        cells[0] = rows[k - 2].split(",")[0] if value == "x" else value
+        rows[k - 1] = ",".join(cells)
+        (tmp_path / "time.csv").write_text("\n".join(lines[:header + 1] + rows) + "\n")
+        with pytest.raises(RecordingError, match=r"time must be finite and strictly increasing: " + message):
+            read_recording_csv(tmp_path / "time.csv")
     for unit, scale in (("ms", 1e3), ("us", 1e6)):
         rows = [",".join([repr(float(v.split(",", 1)[0]) * scale), v.split(",", 1)[1]]) for v in lines[header + 1:]]
         (tmp_path / "clock.csv").write_text("\n".join(lines[:header] + [f"# time_unit: {unit}", lines[header]] + rows))

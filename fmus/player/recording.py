@@ -302,6 +302,17 @@ def _first_bad_row(path: Path, skip: int, columns: list) -> Optional[str]:
     return None
 
 
+def _first_bad_time(t: np.ndarray) -> str:
+    """Where a time column first stops being finite and increasing (data row numbers from 1)."""
+    bad = np.flatnonzero(~np.isfinite(t))
+    back = np.flatnonzero(~(np.diff(t) > 0)) + 1
+    if bad.size and (not back.size or bad[0] <= back[0]):
+        return f"data row {bad[0] + 1} has time {float(t[bad[0]])!r}"
+    k = int(back[0])
+    what = "the same time as" if t[k] == t[k - 1] else "an earlier time than"
+    return f"data row {k + 1} (t = {float(t[k])!r} s) has {what} the row before it (t = {float(t[k - 1])!r} s)"
+
+
 def read_recording_csv(path: Union[str, Path]) -> Recording:
     """Read a recording in the project's CSV format (module docstring).
 
@@ -340,7 +351,7 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
                              "a recording needs all three sensors")
     t = col["time"] * units["time_unit"] if units["time_unit"] != 1.0 else col["time"]
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
-        raise RecordingError(f"{path}: time must be finite and strictly increasing")
+        raise RecordingError(f"{path}: time must be finite and strictly increasing: {_first_bad_time(t)}")
     frame = meta.get("frame", "NED")
     quaternion = meta.get("quaternion", "body-to-reference")
     q_ref = None

@@ -37,6 +37,7 @@ remove no heading offset either, as the benchmark does.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -60,7 +61,8 @@ from fmus.errors import AirbearingError
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
-           "magnetic_north_check", "BenchError", "check_estimator_parameters", "sample_rate_check",
+           "magnetic_north_check", "BenchError", "check_estimator_parameters", "sample_rate_check", "uniform_grid",
+           "JITTER_TOLERANCE",
            "MIN_SAMPLE_RATE_HZ", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
            "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
@@ -345,6 +347,52 @@ def gyro_timing(rec: Recording, options: BenchOptions) -> str:
         raise BenchError(f"{rec.source}: gyro timing 'end' shifts the gyro column by one sample, which the "
                          "RecordingPlayer FMU does not do: use source 'table' or gyro_timing 'start'")
     return timing
+
+
+#: how far (a fraction of the step) a time stamp may lie from the uniform grid fitted to the stamps for the bench to
+#: replay the samples on that grid (a logger's jitter, or stamps rounded to a few digits)
+JITTER_TOLERANCE = 0.25
+
+
+def uniform_grid(rec: Recording, source: str = "table") -> tuple[Recording, dict]:
+    """The recording with uniform time stamps, and its timing (:meth:`Recording.timing`).
+
+    Stamps uniform already: the recording as it is. Stamps off a uniform grid by jitter or
+    rounding only (every step within half and one and a half of the median step, every stamp
+    within :data:`JITTER_TOLERANCE` of a step from the least-squares grid ``t0 + k h``): the
+    samples on that grid (``source = "table"``; the timing's ``regridded`` is True and
+    ``jitter_s`` the largest distance). A fixed-rate sensor's samples are uniform; a logger's
+    clock adds the jitter. A missing or repeated sample is not jitter: a fixed-step replay would
+    misplace every later sample, so :class:`BenchError` names the first such step.
+    """
+    timing = rec.timing()
+    if timing["uniform"]:
+        return rec, timing
+    t = np.asarray(rec.time, dtype=float)
+    d = np.diff(t)
+    h0 = timing["period_s"]
+    odd = np.flatnonzero((d > 1.5 * h0) | (d < 0.5 * h0))
+    k = np.arange(len(t), dtype=float)
+    slope, intercept = np.polyfit(k, t, 1)
+    jitter = float(np.max(np.abs(t - (intercept + slope * k))))
+    if odd.size or not jitter <= JITTER_TOLERANCE * slope:
+        if odd.size:
+            j = int(odd[0])
+            where = (f"the step from data row {j + 1} (t = {t[j]:.6g} s) to row {j + 2} is {d[j]:.3g} s where the "
+                     f"median step is {h0:.3g} s: a sample missing or repeated; a missing sample is a row of nan "
+                     "(data, not a fault)")
+        else:
+            where = (f"the stamps drift up to {jitter:.3g} s from a uniform grid ({jitter / slope:.2g} of a step, more "
+                     f"than jitter's {JITTER_TOLERANCE:g}): resample the recording to a uniform rate")
+        raise BenchError(f"{rec.source}: the time stamps are not uniform: {where}")
+    if source != "table":
+        raise BenchError(f"{rec.source}: the time stamps are jittered (up to {jitter:.3g} s from a uniform grid); the "
+                         "RecordingPlayer FMU replays them as they are: use source 'table' (the default), which "
+                         "replays the samples on the uniform grid")
+    grid = dataclasses.replace(rec, time=intercept + slope * k)
+    out = grid.timing()
+    out.update({"regridded": True, "jitter_s": jitter, "stamped_median_step_s": h0})
+    return grid, out
 
 
 def fed_gyro(rec: Recording, options: BenchOptions) -> np.ndarray:
@@ -793,11 +841,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     for name in BENCH_OUTPUTS:  # the folder holds one run: nothing of an earlier one beside ours
         (out_dir / name).unlink(missing_ok=True)
     start = time.perf_counter()
-    rec = read_recording(recording)
-    timing = rec.timing()
-    if not timing["uniform"]:
-        raise BenchError(f"{rec.source}: the time stamps are not uniform (largest deviation from the median step "
-                         f"{timing['max_step_deviation_s']:.3g} s): a fixed-step replay would misplace samples")
+    rec, timing = uniform_grid(read_recording(recording), options.source)
     al, align_report = align_recording(rec, options)
     field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
     gyro_check = gyro_scale_check(rec)

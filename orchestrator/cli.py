@@ -570,6 +570,9 @@ def cmd_bench(args) -> int:
     al = s["alignment"]
     print(f"recording {s['recording']}: {s['samples']} samples at {s['timing']['sample_rate_hz']:.4g} Hz "
           f"({s['timing']['duration_s']:.1f} s); estimator {_estimator_line(s['estimator'])}")
+    if s["timing"].get("regridded"):
+        print(f"time stamps: off a uniform grid by up to {1e3 * s['timing']['jitter_s']:.3g} ms (a logger's jitter or "
+              f"rounding): the samples replayed on the uniform {s['timing']['sample_rate_hz']:.6g} Hz grid")
     if al.get("still_interval_s") is not None:
         print(f"self-alignment: still interval {al['still_interval_s']:.2f} s, initial angles "
               f"{_fmt(al['initial_euler_deg'], 2)} deg, gyro bias {_fmt(al['gyro_bias_deg_s'], 4)} deg/s, "

@@ -247,6 +247,43 @@ def test_a_bad_option_is_refused_before_the_run_naming_it(tmp_path):
         run_bench(rec, tmp_path / "file", BenchOptions())
 
 
+def test_jittered_or_rounded_stamps_are_replayed_on_the_uniform_grid_and_a_gap_is_named():
+    """Stamps rounded to the millisecond or jittered by a fifth of a step (a logger's clock) are replayed on the
+    least-squares grid: the core's attitude as from the exact stamps (to 1e-5 in the quaternion, 1e-3 deg: the
+    period fitted to 600 stamps jittered by +-2 ms is the exact one to 5e-6, and the attitude integrates it; measured
+    1.4e-6, 1.4e-8 for the rounded stamps); a missing sample, or stamps that
+    drift, are refused naming where; the player FMU, which replays stamps as they are, is refused jitter."""
+    import dataclasses
+
+    from orchestrator.bench import uniform_grid
+
+    rec = synthesize_recording(duration_s=6.0, still_s=2.0, sample_rate=100.0, seed=4)
+    same, timing = uniform_grid(rec)
+    assert same is rec and "regridded" not in timing
+    options = BenchOptions()
+    al, _ = align_recording(rec, options)
+    exact = run_core(rec, options, al)
+    rng = np.random.default_rng(1)
+    for stamps in (np.round(rec.time, 3) + 1e-4 * (np.arange(len(rec)) % 3),
+                   rec.time + rng.uniform(-2e-3, 2e-3, len(rec))):
+        grid, timing = uniform_grid(dataclasses.replace(rec, time=stamps))
+        assert timing["regridded"] and 0.0 < timing["jitter_s"] <= 0.25 * timing["period_s"]
+        assert timing["uniform"] and timing["sample_rate_hz"] == pytest.approx(100.0, rel=1e-5)
+        np.testing.assert_allclose(run_core(grid, options, al), exact, rtol=0, atol=1e-5)
+        with pytest.raises(BenchError, match=r"jittered .* use source 'table'"):
+            uniform_grid(dataclasses.replace(rec, time=stamps), "fmu")
+    gap = np.concatenate((rec.time[:300], rec.time[301:]))
+    gapped = dataclasses.replace(rec, time=gap, gyro=rec.gyro[1:], acc=rec.acc[1:], mag=rec.mag[1:], q_ref=rec.q_ref[1:],
+                                 movement=rec.movement[1:])
+    with pytest.raises(BenchError, match=r"the step from data row 300 \(t = 2.99 s\) to row 301 is 0.02 s where the "
+                                         r"median step is 0.01 s: a sample missing or repeated; a missing sample is a "
+                                         r"row of nan"):
+        uniform_grid(gapped)
+    drift = rec.time + 0.008 * np.sin(np.linspace(0.0, 3.0, len(rec)))  # 0.48 of a step off the fitted grid
+    with pytest.raises(BenchError, match=r"drift up to .* resample the recording to a uniform rate"):
+        uniform_grid(dataclasses.replace(rec, time=drift))
+
+
 def test_a_clock_read_1000_times_too_slow_is_warned_about(tmp_path):
     """A recording whose time column is in ms but read as s (0.05 Hz): a warning naming time_unit; the same
     recording declared in ms, and a 20-Hz one, give none."""
@@ -466,12 +503,18 @@ def test_bench_counts_skipped_updates_from_the_estimator(tmp_path, fmu_dir, play
 
 
 def test_non_uniform_time_stamps_are_refused(tmp_path):
+    """A clock that jumps by a whole step (a sample missing) is refused; one that jumps by 0.29 of a step (1 ms at
+    285.7 Hz: 0.18 of a step off the fitted grid, every sample still in its place) is replayed on the grid."""
     rec = synthesize_recording(duration_s=3.0, still_s=2.0, seed=10)
     rec.time = rec.time.copy()
-    rec.time[100:] += 0.001
+    rec.time[100:] += 0.0035
     path = write_recording_csv(tmp_path / "r.csv", rec)
-    with pytest.raises(BenchError, match=r"time stamps are not uniform"):
+    with pytest.raises(BenchError, match=r"time stamps are not uniform: the step from data row 100 "):
         run_bench(path, tmp_path / "out", BenchOptions(), plots=False)
+    rec.time[100:] -= 0.0025
+    path = write_recording_csv(tmp_path / "r.csv", rec)
+    timing = run_bench(path, tmp_path / "out", BenchOptions(), plots=False).summary["timing"]
+    assert timing["regridded"] and timing["jitter_s"] == pytest.approx(0.18 / 285.714, rel=0.05)
 
 
 @pytest.mark.integration

@@ -62,7 +62,7 @@ __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "er
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
            "magnetic_north_check", "BenchError", "check_estimator_parameters", "sample_rate_check", "uniform_grid",
-           "JITTER_TOLERANCE",
+           "JITTER_TOLERANCE", "magnetometer_check", "MAG_NORM_RANGE_NT",
            "MIN_SAMPLE_RATE_HZ", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
            "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
@@ -511,6 +511,38 @@ def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
             "detection and the accelerometer weighting compare the magnitude with 1 g"]
 
 
+#: the magnetometer's magnitude at rest (nT) outside which :func:`magnetometer_check` warns: the Earth's field is
+#: 22 000 to 67 000 nT at the surface, a building's steel moves it by tens of percent, not by factors of ten
+MAG_NORM_RANGE_NT = (5000.0, 200000.0)
+#: the units a CSV's ``mag_unit`` names, in nT (the hint of :func:`magnetometer_check`)
+_MAG_UNIT_HINTS = (("uT", 1000.0), ("mG", 100.0), ("G", 1e5))
+
+
+def magnetometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
+    """A warning when the magnetometer's magnitude at rest is no Earth's field (:data:`MAG_NORM_RANGE_NT`).
+
+    The directions the filter uses do not depend on the unit, but a field declared in nT
+    (``mag_reference``) and the readings must agree, and a reading of 41 "nT" is a sensor in uT
+    read as nT. The hint names the unit that brings the magnitude into the range. Over the
+    still interval (the whole recording without one, median).
+    """
+    mag = rec.mag[al.still.start:al.still.stop] if al is not None else rec.mag
+    norms = np.linalg.norm(mag, axis=1)
+    norms = norms[np.isfinite(norms)]
+    if not norms.size:
+        return []
+    b = float(np.median(norms))
+    low, high = MAG_NORM_RANGE_NT
+    if low <= b <= high:
+        return []
+    fits = [unit for unit, nT in _MAG_UNIT_HINTS if low <= b * nT <= high]
+    hint = (f" it looks like {fits[0]}: declare '# mag_unit: {fits[0]}' in a CSV recording;" if fits else
+            " check mag_unit and the magnetometer's calibration;")
+    where = "at rest" if al is not None else "over the recording"
+    return [f"magnetometer: {where} it reads {b:.4g} nT (median magnitude) where the Earth's field is "
+            f"{low:.0f} to {high:.0f} nT:{hint} a declared mag_reference and the readings must be in one unit"]
+
+
 #: how far beyond the gyro's white noise a window of :func:`gyro_scale_check` must turn to be used
 MOTION_SIGMAS = 5.0
 
@@ -845,8 +877,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     al, align_report = align_recording(rec, options)
     field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
     gyro_check = gyro_scale_check(rec)
-    field_warnings = (sample_rate_check(rec) + accelerometer_check(rec, al) + gyro_check["warnings"]
-                      + field_warnings)
+    field_warnings = (sample_rate_check(rec) + accelerometer_check(rec, al) + magnetometer_check(rec, al)
+                      + gyro_check["warnings"] + field_warnings)
     params = estimator_parameters(rec, options, al)
     h = timing["period_s"]
     n = len(rec)

@@ -284,6 +284,23 @@ def test_jittered_or_rounded_stamps_are_replayed_on_the_uniform_grid_and_a_gap_i
         uniform_grid(dataclasses.replace(rec, time=drift))
 
 
+def test_a_magnetometer_in_another_unit_is_warned_about():
+    """A magnetometer in uT (or G, mG) read as nT: one warning naming the magnitude and the unit to declare; an
+    Earth-like field (41 600 nT) none, and a magnitude no unit explains a warning without a guess."""
+    import dataclasses
+
+    from orchestrator.bench import magnetometer_check
+
+    rec = synthesize_recording(duration_s=4.0, still_s=3.0, seed=7)
+    al, _ = align_recording(rec, BenchOptions())
+    assert magnetometer_check(rec, al) == []
+    for scale, unit in ((1e-3, "uT"), (1e-5, "G"), (1e-2, "mG")):
+        (warning,) = magnetometer_check(dataclasses.replace(rec, mag=rec.mag * scale), al)
+        assert warning.startswith("magnetometer: at rest it reads ") and f"declare '# mag_unit: {unit}'" in warning
+    (odd,) = magnetometer_check(dataclasses.replace(rec, mag=rec.mag * 1e-8), None)
+    assert "over the recording" in odd and "check mag_unit" in odd
+
+
 def test_a_clock_read_1000_times_too_slow_is_warned_about(tmp_path):
     """A recording whose time column is in ms but read as s (0.05 Hz): a warning naming time_unit; the same
     recording declared in ms, and a 20-Hz one, give none."""

@@ -559,7 +559,7 @@ def cmd_bench(args) -> int:
         outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots,
                             observer=progress)
     except BenchError as exc:
-        if exc.parameter is not None and exc.parameter in vars(args):  # a value given on this command line
+        if exc.parameter is not None and vars(args).get(exc.parameter) is not None:  # given on this command line
             raise InputError(f"--{exc.parameter.replace('_', '-')} {exc.value!r} is not allowed: it must be "
                              f"{exc.allowed}") from None
         raise

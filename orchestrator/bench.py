@@ -488,6 +488,15 @@ def sample_rate_check(rec: Recording) -> list[str]:
             f"more:{hint} the estimator integrates the gyro over each step"]
 
 
+def _median_magnitude(samples: np.ndarray, al: Optional[Alignment]) -> Optional[float]:
+    """The median magnitude of a sensor's finite samples over the still interval (the whole recording without
+    one), or None if there is none."""
+    part = samples[al.still.start:al.still.stop] if al is not None else samples
+    norms = np.linalg.norm(part, axis=1)
+    norms = norms[np.isfinite(norms)]
+    return float(np.median(norms)) if norms.size else None
+
+
 def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
     """A warning when the accelerometer at rest does not read 1 g (within :data:`ACC_NORM_TOLERANCE`).
 
@@ -496,13 +505,8 @@ def accelerometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
     accelerometer weighting (``acc_norm_weight``) do: a recording in m/s^2 read as g never looks
     at rest. Over the still interval (the whole recording without one, median).
     """
-    acc = rec.acc[al.still.start:al.still.stop] if al is not None else rec.acc
-    norms = np.linalg.norm(acc, axis=1)
-    norms = norms[np.isfinite(norms)]
-    if not norms.size:
-        return []
-    g = float(np.median(norms))
-    if abs(g - 1.0) <= ACC_NORM_TOLERANCE:
+    g = _median_magnitude(rec.acc, al)
+    if g is None or abs(g - 1.0) <= ACC_NORM_TOLERANCE:
         return []
     hint = (" it looks like m/s^2: declare '# acc_unit: m/s^2' in a CSV recording or divide by 9.80665;"
             if abs(g / G0 - 1.0) <= ACC_NORM_TOLERANCE else " check acc_unit and the accelerometer's calibration;")
@@ -526,14 +530,9 @@ def magnetometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
     read as nT. The hint names the unit that brings the magnitude into the range. Over the
     still interval (the whole recording without one, median).
     """
-    mag = rec.mag[al.still.start:al.still.stop] if al is not None else rec.mag
-    norms = np.linalg.norm(mag, axis=1)
-    norms = norms[np.isfinite(norms)]
-    if not norms.size:
-        return []
-    b = float(np.median(norms))
+    b = _median_magnitude(rec.mag, al)
     low, high = MAG_NORM_RANGE_NT
-    if low <= b <= high:
+    if b is None or low <= b <= high:
         return []
     fits = [unit for unit, nT in _MAG_UNIT_HINTS if low <= b * nT <= high]
     hint = (f" it looks like {fits[0]}: declare '# mag_unit: {fits[0]}' in a CSV recording;" if fits else

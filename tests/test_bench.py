@@ -343,6 +343,30 @@ def test_broad_reader_and_its_magnetic_north():
 
 
 # -- self-alignment -------------------------------------------------------------------------------------
+def test_self_alignment_leaves_missing_samples_out():
+    """Missing samples (NaN rows) in the still interval are data: a recording with its first sample and a tenth of
+    a window missing aligns as the same recording without those rows (within 0.01 deg and 1e-4 rad/s; was: "no
+    still interval", "still for 0 s"); a window with more than half of its samples missing ends the interval, and
+    the error says so."""
+    from fmus.estimator.alignment import AlignmentError, self_align
+
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, sample_rate=100.0, seed=2)
+    gyro, acc, mag = rec.gyro.copy(), rec.acc.copy(), rec.mag.copy()
+    missing = np.r_[0, 100:105]
+    for a in (gyro, acc, mag):
+        a[missing] = np.nan
+    keep = np.setdiff1d(np.arange(300), missing)
+    full = self_align(rec.gyro[keep], rec.acc[keep], rec.mag[keep], 100.0, still=None, max_duration_s=2.9)
+    holed = self_align(gyro, acc, mag, 100.0, max_duration_s=2.9)
+    assert holed.still.duration_s >= 2.5 and np.all(np.isfinite(holed.still.gyro_std))
+    assert np.degrees(np.max(np.abs(np.subtract(holed.euler0, full.euler0)))) < 0.01
+    assert np.max(np.abs(np.subtract(holed.gyro_bias, full.gyro_bias))) < 1e-4
+    gyro[60:90] = np.nan  # 30 of the 50 samples of the window from 0.5 s
+    with pytest.raises(AlignmentError, match=r"still for 0.5 s .*the window from 0.5 s has 30 of its 50 samples "
+                                             r"missing \(nan\)"):
+        self_align(gyro, acc, mag, 100.0)
+
+
 def test_self_alignment_on_a_still_recording_within_a_tenth_of_a_degree():
     rec = synthesize_recording(duration_s=10.0, still_s=10.0, euler0=(0.4, -0.6, 2.5), seed=5)
     al = self_align(rec.gyro, rec.acc, rec.mag, rec.timing()["sample_rate_hz"])

@@ -23,7 +23,9 @@ axis's standard deviation of the gyro is below ``gyro_std_max`` (rad/s) and of t
 accelerometer below ``acc_std_max`` (g), and its mean gyro and mean accelerometer differ from
 those of the first window by less than the same thresholds (a slow steady rotation or a slow
 tilt has a small spread but a drifting mean). The still interval is the run of still windows
-from the start, cut at ``max_duration_s``; it must last at least ``min_duration_s``.
+from the start, cut at ``max_duration_s``; it must last at least ``min_duration_s``. Missing
+samples (NaN rows) are data: each window's statistics, and the interval's means, are over its
+finite samples, and a window with fewer than half of them finite is not still.
 
 numpy only, no FMI.
 """
@@ -180,23 +182,49 @@ def detect_still_interval(gyro, acc_g, sample_rate: float, window_s: float = 0.5
                     max(min_duration_s, window_s):
                 hint, units = f"; if {what}: so read, the start is still", suspect
                 break
+        if not hint and still < n_windows:  # the window that ends the still run: missing samples?
+            rows = _finite_rows(gyro[stop:stop + L], acc[stop:stop + L])
+            missing = 0 if isinstance(rows, slice) else int(L - rows.sum())
+            if 2 * missing > L:
+                hint = (f"; the window from {duration:.3g} s has {missing} of its {L} samples missing (nan): "
+                        "a still interval needs at least half of each window's samples")
         raise AlignmentError(f"no still interval of at least {min_duration_s:g} s at the start of the recording "
                              f"(still for {duration:.3g} s with gyro std < {gyro_std_max:g} rad/s and accelerometer "
                              f"std < {acc_std_max:g} g per {window_s:g} s window){hint}", units)
-    return StillInterval(0, stop, duration, tuple(gyro[:stop].std(axis=0).tolist()),
-                         tuple(acc[:stop].std(axis=0).tolist()))
+    rows = _finite_rows(gyro[:stop], acc[:stop])
+    return StillInterval(0, stop, duration, tuple(gyro[:stop][rows].std(axis=0).tolist()),
+                         tuple(acc[:stop][rows].std(axis=0).tolist()))
+
+
+def _finite_rows(*arrays) -> slice | np.ndarray:
+    """The rows where every array is finite: all of them (a slice, so that the arithmetic is that of the whole
+    arrays) or a boolean mask."""
+    ok = np.logical_and.reduce([np.isfinite(a).all(axis=1) for a in arrays])
+    return slice(None) if ok.all() else ok
+
+
+def _finite_mean(x: np.ndarray, what: str) -> np.ndarray:
+    """The mean of the finite rows of ``x`` (missing samples, NaN, are data: left out)."""
+    rows = _finite_rows(x)
+    if isinstance(rows, np.ndarray) and not rows.any():
+        raise AlignmentError(f"the {what} has no finite sample in the still interval")
+    return x[rows].mean(axis=0)
 
 
 def _still_windows(gyro, acc, L: int, n_windows: int, gyro_std_max: float, acc_std_max: float) -> int:
     """How many windows of ``L`` samples from the start are still (each window's std and its mean's
-    departure from the first window's below the thresholds, every sample finite)."""
+    departure from the first window's below the thresholds, over its finite samples: missing samples,
+    NaN, are data; a window with fewer than half of its samples finite is not still)."""
     still = 0
     g0 = a0 = None
     for w in range(n_windows):
         g = gyro[w * L:(w + 1) * L]
         a = acc[w * L:(w + 1) * L]
-        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(a))):
-            break
+        rows = _finite_rows(g, a)
+        if isinstance(rows, np.ndarray):
+            if 2 * int(rows.sum()) < L or rows.sum() < 2:
+                break
+            g, a = g[rows], a[rows]
         gm, am = g.mean(axis=0), a.mean(axis=0)
         if g0 is None:
             g0, a0 = gm, am
@@ -245,8 +273,8 @@ def self_align(gyro, acc_g, mag_nT, sample_rate: float, declination: float = 0.0
         still = detect_still_interval(gyro, acc, sample_rate, window_s, gyro_std_max, acc_std_max, min_duration_s,
                                       max_duration_s)
     sl = slice(still.start, still.stop)
-    f = acc[sl].mean(axis=0)
-    m = mag[sl].mean(axis=0)
+    f = _finite_mean(acc[sl], "accelerometer")
+    m = _finite_mean(mag[sl], "magnetometer")
     nf, nm = float(np.linalg.norm(f)), float(np.linalg.norm(m))
     if not (nf > 0.0 and nm > 0.0):
         raise AlignmentError("the mean accelerometer or magnetometer reading over the still interval is zero")
@@ -260,7 +288,7 @@ def self_align(gyro, acc_g, mag_nT, sample_rate: float, declination: float = 0.0
     C = triad_attitude(f, m, GRAVITY_DIRECTION_REF, m_ref)
     q0 = dcm_to_quaternion(C)
     S = np.eye(3) if S_g is None else np.asarray(S_g, dtype=float)
-    bias = S @ gyro[sl].mean(axis=0)
+    bias = S @ _finite_mean(gyro[sl], "gyro")
     return Alignment(still=still, q0=tuple(q0.tolist()), euler0=tuple(dcm_to_euler123(C).tolist()),
                      gyro_bias=tuple(bias.tolist()), m_ref=m_ref, dip=dip, declination=float(declination),
                      f_mean=tuple(f.tolist()), m_mean=tuple(m.tolist()))

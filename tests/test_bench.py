@@ -468,6 +468,12 @@ def test_a_gyro_in_degrees_per_second_is_named_when_no_still_interval_is_found()
     with pytest.raises(BenchError, match=r"so read, the start is still \(a CSV recording may declare it instead: "
                                          r"'# acc_unit: m/s\^2'\); run without self-alignment"):
         align_recording(ms2, BenchOptions())
+    # a start that turns (in g and rad/s, as declared) is not still in any unit: no unit is suspected (the
+    # accelerometer divided by 9.8 hid the turn, and the error said it was in m/s^2)
+    moving = synthesize_recording(duration_s=5.0, still_s=0.0, gyro_sigma=2e-3, seed=7)
+    with pytest.raises(AlignmentError, match=r"no still interval of at least 1 s") as info:
+        detect_still_interval(moving.gyro, moving.acc, rate)
+    assert "if the" not in str(info.value) and info.value.units == ()
 
 
 # -- the filter on a synthetic recording ---------------------------------------------------------------

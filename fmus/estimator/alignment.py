@@ -173,12 +173,20 @@ def detect_still_interval(gyro, acc_g, sample_rate: float, window_s: float = 0.5
     if duration < min_duration_s or stop == 0:
         hint, units = "", ()
         gyro_deg, acc_ms2 = (("gyro", "deg/s"),), (("acc", "m/s^2"),)
-        for g, a, what, suspect in (
-                (np.radians(gyro), acc, "the gyro is in deg/s, convert it to rad/s (multiply by pi/180)", gyro_deg),
-                (gyro, acc / _G0_M_S2, "the accelerometer is in m/s^2, convert it to g (divide by 9.80665)", acc_ms2),
+        # a unit is suspected only where the accelerometer's magnitude over the start says so: about 1 g as read
+        # (then the gyro may be in deg/s), or about 9.81 (m/s^2); a start that moves is not still in any unit
+        head = acc[:max(int(min_duration_s * sample_rate), L)]
+        norms = np.linalg.norm(head[np.isfinite(head).all(axis=1)], axis=1)
+        g_read = float(np.median(norms)) if norms.size else math.nan
+        in_g, in_ms2 = abs(g_read - 1.0) < 0.1, abs(g_read / _G0_M_S2 - 1.0) < 0.1
+        for g, a, what, suspect, plausible in (
+                (np.radians(gyro), acc, "the gyro is in deg/s, convert it to rad/s (multiply by pi/180)", gyro_deg,
+                 in_g),
+                (gyro, acc / _G0_M_S2, "the accelerometer is in m/s^2, convert it to g (divide by 9.80665)", acc_ms2,
+                 in_ms2),
                 (np.radians(gyro), acc / _G0_M_S2, "the gyro is in deg/s and the accelerometer in m/s^2, convert "
-                                                    "them to rad/s and g", gyro_deg + acc_ms2)):
-            if _still_windows(g, a, L, n_windows, gyro_std_max, acc_std_max) * L / sample_rate >= \
+                                                    "them to rad/s and g", gyro_deg + acc_ms2, in_ms2)):
+            if plausible and _still_windows(g, a, L, n_windows, gyro_std_max, acc_std_max) * L / sample_rate >= \
                     max(min_duration_s, window_s):
                 hint, units = f"; if {what}: so read, the start is still", suspect
                 break

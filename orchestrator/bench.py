@@ -62,7 +62,7 @@ __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "er
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
            "magnetic_north_check", "BenchError", "check_estimator_parameters", "sample_rate_check", "uniform_grid",
-           "JITTER_TOLERANCE", "magnetometer_check", "MAG_NORM_RANGE_NT",
+           "JITTER_TOLERANCE", "unaligned_start_report", "magnetometer_check", "MAG_NORM_RANGE_NT",
            "MIN_SAMPLE_RATE_HZ", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
            "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
@@ -616,6 +616,34 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     return out
 
 
+def unaligned_start_report(rec: Recording) -> tuple[dict, list[str]]:
+    """Without self-alignment (``align = False``): where the initial attitude and the reference field come
+    from, as :func:`reference_field_report` says it for an aligned run, and warnings where they are not the
+    recording's own (the identity attitude; the estimator's default field, the test bed's site in the
+    document)."""
+    from fmus.estimator.measurements import DEFAULT_M_REF
+
+    warnings = []
+    start = "the recording's reference attitude (its first finite sample)"
+    if rec.q_ref is None or not np.isfinite(rec.q_ref).all(axis=1).any():
+        start = "identity (no self-alignment, no reference attitude)"
+        warnings.append("initial attitude: the identity, as the recording has no reference attitude and the run no "
+                        "self-alignment: the estimate starts wrong by the body's attitude and must converge")
+    m = rec.mag_reference_nT
+    source = "recording (mag_reference)"
+    if m is None:
+        m = DEFAULT_M_REF
+        source = "the estimator's default (the test bed's site), the recording declares none"
+        warnings.append("reference field: the estimator's default (the test bed's site in the document, "
+                        f"{math.hypot(*DEFAULT_M_REF):.0f} nT), as the recording declares no mag_reference and the "
+                        "run has no self-alignment to measure it: declare '# mag_reference: x, y, z' in a CSV recording")
+    norm = math.sqrt(sum(v * v for v in m))
+    report = {"declination_deg": math.degrees(math.atan2(m[1], m[0])), "dip_deg": math.degrees(math.asin(m[2] / norm)),
+              "norm_nT": norm, "source": {"declination": source, "dip": source, "norm": source},
+              "initial_attitude": start}
+    return report, warnings
+
+
 def _initial_quaternion(rec: Recording, al: Optional[Alignment]) -> tuple:
     if al is not None:
         return al.q0
@@ -874,7 +902,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     start = time.perf_counter()
     rec, timing = uniform_grid(read_recording(recording), options.source)
     al, align_report = align_recording(rec, options)
-    field_report, field_warnings = reference_field_report(rec, al) if al is not None else (None, [])
+    field_report, field_warnings = reference_field_report(rec, al) if al is not None else unaligned_start_report(rec)
     gyro_check = gyro_scale_check(rec)
     field_warnings = (sample_rate_check(rec) + accelerometer_check(rec, al) + magnetometer_check(rec, al)
                       + gyro_check["warnings"] + field_warnings)

@@ -705,6 +705,26 @@ def test_a_field_that_changes_after_the_still_interval_is_warned_about():
     assert warnings[0].startswith("magnetometer: the field's magnitude over the recording") and "by +30%" in warnings[0]
 
 
+def test_without_alignment_the_start_and_the_field_used_are_said():
+    """--no-align: the initial attitude and the field come from the recording when it has them (no warning); a
+    recording without a reference attitude starts at the identity, and one without mag_reference uses the
+    estimator's default field: both said in summary.json's reference_field and warned (they were silent)."""
+    import dataclasses
+
+    from orchestrator.bench import unaligned_start_report
+
+    rec = dataclasses.replace(synthesize_recording(duration_s=4.0, still_s=2.0, seed=2),
+                              mag_reference_nT=(13300.0, 0.0, 39400.0))
+    report, warnings = unaligned_start_report(rec)
+    assert warnings == [] and report["source"]["dip"] == "recording (mag_reference)"
+    assert report["initial_attitude"].startswith("the recording's reference attitude")
+    assert report["dip_deg"] == pytest.approx(math.degrees(math.atan2(39400.0, 13300.0)), abs=1e-9)
+    report, warnings = unaligned_start_report(dataclasses.replace(rec, q_ref=None, mag_reference_nT=None))
+    assert report["initial_attitude"].startswith("identity") and report["source"]["norm"].startswith("the estimator's")
+    assert [w.split(":")[0] for w in warnings] == ["initial attitude", "reference field"]
+    assert "declare '# mag_reference: x, y, z'" in warnings[1]
+
+
 def test_a_declared_field_the_magnetometer_disagrees_with_is_warned_about():
     """A recording declaring mag_reference (NED) with a dip of 60 deg where the sensor reads 71 deg:
     the declination is the recording's, dip and norm the alignment's, and one warning names both dips."""

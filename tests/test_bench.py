@@ -200,6 +200,13 @@ def test_csv_as_other_tools_write_it(tmp_path):
         (tmp_path / "sep.csv").write_text(text.replace(",", mark))
         with pytest.raises(RecordingError, match=f"the header line is separated by {what}: the format is comma-sep"):
             read_recording_csv(tmp_path / "sep.csv")
+    (tmp_path / "dup.csv").write_text("\n".join(lines[:header] + [lines[header] + ",gyro_x"] +
+                                                [row + ",0" for row in lines[header + 1:]]))
+    with pytest.raises(RecordingError, match=r"column 'gyro_x' appears twice in the header line \(columns 2 and "):
+        read_recording_csv(tmp_path / "dup.csv")
+    (tmp_path / "upper.csv").write_text("\n".join(lines[:header] + [lines[header].upper()] + lines[header + 1:]))
+    with pytest.raises(RecordingError, match=r"\(the names are lower case with '_': TIME -> time, GYRO_X -> gyro_x"):
+        read_recording_csv(tmp_path / "upper.csv")
     (tmp_path / "index.csv").write_text("\n".join(lines[:header] + ["," + lines[header]] +
                                                   [f"{k},{v}" for k, v in enumerate(lines[header + 1:])]))
     with pytest.raises(RecordingError, match=r"column 1 of the header line has no name .*index=False"):

@@ -275,6 +275,9 @@ def _header_lines(path: Path, meta: dict) -> tuple[dict, list[str], int]:
                     raise RecordingError(f"{path}: column {j + 1} of the header line has no name (a trailing comma, "
                                          "or an index column written by pandas' to_csv without index=False): "
                                          "every column needs a name")
+                if c in columns[:j]:
+                    raise RecordingError(f"{path}: column {c!r} appears twice in the header line (columns "
+                                         f"{columns.index(c) + 1} and {j + 1}): every name once")
             return meta, columns, n + 1
     raise RecordingError(f"{path}: no header line of column names")
 
@@ -325,7 +328,12 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
     meta, columns, skip = _header(path)
     missing = [c for c in _REQUIRED if c not in columns]
     if missing:
-        raise RecordingError(f"{path}: missing column(s) {', '.join(missing)}; the columns are {', '.join(columns)}")
+        folded = {c.lower().replace(" ", "_").replace("-", "_"): c for c in columns}
+        near = [f"{folded[m]} -> {m}" for m in missing if m in folded]
+        hint = f" (the names are lower case with '_': {', '.join(near[:3])}{', ...' if len(near) > 3 else ''})" \
+            if near else ""
+        raise RecordingError(f"{path}: missing column(s) {', '.join(missing)}; the columns are "
+                             f"{', '.join(columns)}{hint}")
     if columns[0] != "time":
         raise RecordingError(f"{path}: the first column must be time, not {columns[0]!r}")
     units = {}

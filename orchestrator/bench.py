@@ -1066,6 +1066,7 @@ def run_core(rec: Recording, options: BenchOptions, al: Optional[Alignment] = No
     from fmus.estimator.core import Sample
     from fmus.estimator.slave import estimator_from_parameters, parameter_starts
 
+    rec, _ = uniform_grid(rec)  # as run_bench replays it (the recording itself when its stamps are uniform)
     p = {**parameter_starts(), **estimator_parameters(rec, options, al)}
     for name, values in (("R_sigma", R_sigma), ("Q_sigma", Q_sigma), ("P0_sigma", P0_sigma)):
         for i, v in enumerate(values or (), start=1):

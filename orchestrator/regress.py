@@ -564,6 +564,9 @@ def compare_case(case: RegressionCase, run: CaseRun, baseline: Optional[Baseline
         if report.error is not None:
             return report
     if baseline is None:
+        if not case.scenario.is_file():  # --update would fail on it: say that first
+            report.error = f"its scenario {case.scenario} does not exist (and there is no baseline yet)"
+            return report
         report.error = f"no baseline {case.baseline_paths[0]}; {_update_hint(case)}"
         return report
     stored = {k: v for k, v in baseline.doc.get("metrics", {}).items() if case.compares_metric(k)}

@@ -327,6 +327,16 @@ def test_a_signal_window_outside_the_run_is_an_error_not_a_silent_pass(lab, buil
     assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 0
 
 
+def test_a_case_whose_scenario_is_missing_says_so_before_asking_for_a_baseline(lab, capsys):
+    """No baseline and no scenario: the report names the missing scenario (it said "run --update", which then
+    failed on the scenario)."""
+    case_file = _write(lab / "cases" / "regress_gone.toml", 'scenario = "../scenarios/gone.toml"\n')
+    assert main(["regress", str(case_file)]) == 1
+    out = capsys.readouterr().out
+    assert "gone: its scenario " in out and "gone.toml does not exist (and there is no baseline yet)" in out
+    assert "--update" not in out
+
+
 @pytest.mark.integration
 def test_case_with_a_swapped_fmu_relative_to_the_case_file(lab, built_fmus, fmu_dir, capsys):
     from orchestrator.regress import builtin_fmu

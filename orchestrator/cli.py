@@ -400,6 +400,10 @@ def cmd_campaign(args) -> int:
     variations = [parse_vary(s, max_points=max_runs) for s in args.vary or ()]
     design = make_design(scenario, variations, runs=args.runs, grid=args.grid, campaign_seed=args.campaign_seed,
                          max_runs=max_runs)
+    if len(design) > 1 and not variations:  # a run is fixed by its seed and parameters: the same run N times
+        raise InputError(f"the campaign's {len(design)} runs would be identical: nothing varies between them (no "
+                         "--vary); add --vary seed for as many noise realisations (run i gets seed base + i), or "
+                         "another --vary, or --runs 1")
     out = Path(args.out or f"out/campaign-{scenario.name}")
     trajectories = None
     if args.keep_trajectories is not None:

@@ -213,8 +213,8 @@ def test_a_scheduler_that_does_not_answer_is_one_line(built_fmus, fmu_dir, tmp_p
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     monkeypatch.setattr(execute, "SCHEDULER_TIMEOUT", "1s")
-    code = main(["campaign", "--runs", "2", "--scheduler", f"tcp://127.0.0.1:{port}", "--stop-time", "0.5",
-                 "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "c")])
+    code = main(["campaign", "--runs", "2", "--vary", "seed", "--scheduler", f"tcp://127.0.0.1:{port}",
+                 "--stop-time", "0.5", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "c")])
     err = capsys.readouterr().err
     assert code == 1 and "Traceback" not in err
     lines = [line for line in err.splitlines() if line.startswith("airbearing: error: ")]

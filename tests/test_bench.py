@@ -291,6 +291,25 @@ def test_jittered_or_rounded_stamps_are_replayed_on_the_uniform_grid_and_a_gap_i
         uniform_grid(dataclasses.replace(rec, time=drift))
 
 
+def test_a_mat_file_that_is_not_a_whole_broad_trial_is_named(tmp_path):
+    """A .mat with BROAD's fields but a reference one row short (a traceback deep in the error measures), or a
+    zero sampling rate: one RecordingError naming the field."""
+    import scipy.io
+
+    n = 200
+    fields = {"imu_gyr": np.zeros((n, 3)), "imu_acc": np.tile([0.0, 0.0, 9.81], (n, 1)),
+              "imu_mag": np.tile([20.0, 0.0, 40.0], (n, 1)), "opt_quat": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+              "movement": np.ones(n), "sampling_rate": 100.0}
+    scipy.io.savemat(tmp_path / "whole.mat", fields)
+    assert len(read_broad_mat(tmp_path / "whole.mat")) == n
+    scipy.io.savemat(tmp_path / "short.mat", {**fields, "opt_quat": fields["opt_quat"][:-5]})
+    with pytest.raises(RecordingError, match=r"opt_quat is 195 x 4 where a BROAD trial has 200 x 4"):
+        read_broad_mat(tmp_path / "short.mat")
+    scipy.io.savemat(tmp_path / "rate.mat", {**fields, "sampling_rate": 0.0})
+    with pytest.raises(RecordingError, match=r"sampling_rate 0.0 is not a rate in Hz"):
+        read_broad_mat(tmp_path / "rate.mat")
+
+
 def test_a_magnetometer_in_another_unit_is_warned_about():
     """A magnetometer in uT (or G, mG) read as nT: one warning naming the magnitude and the unit to declare; an
     Earth-like field (41 600 nT) none, and a magnitude no unit explains a warning without a guess."""

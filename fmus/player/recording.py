@@ -447,8 +447,19 @@ def read_broad_mat(path: Union[str, Path]) -> Recording:
     missing = [k for k in ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement", "sampling_rate") if k not in d]
     if missing:
         raise RecordingError(f"{path}: not a BROAD trial, missing {', '.join(missing)}")
-    fs = float(d["sampling_rate"])
+    try:
+        fs = float(d["sampling_rate"])
+    except (TypeError, ValueError):
+        fs = math.nan
+    if not (math.isfinite(fs) and fs > 0.0):
+        raise RecordingError(f"{path}: sampling_rate {d['sampling_rate']!r} is not a rate in Hz (a number > 0)")
     n = len(d["imu_gyr"])
+    for key, width in (("imu_gyr", 3), ("imu_acc", 3), ("imu_mag", 3), ("opt_quat", 4), ("movement", None)):
+        shape = np.shape(d[key])
+        if shape != ((n, width) if width else (n,)):
+            want = f"{n} x {width}" if width else f"{n} values"
+            raise RecordingError(f"{path}: {key} is {' x '.join(map(str, shape)) or 'a scalar'} where a BROAD trial "
+                                 f"has {want} (one row per sample of imu_gyr)")
     q = np.asarray(d["opt_quat"], dtype=float)
     return Recording(time=np.arange(n) / fs, gyro=np.asarray(d["imu_gyr"], dtype=float),
                      acc=np.asarray(d["imu_acc"], dtype=float) / G0, mag=np.asarray(d["imu_mag"], dtype=float) * 1000.0,

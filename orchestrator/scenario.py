@@ -285,7 +285,12 @@ def read_toml(path: Path, what: str) -> dict:
         raise ScenarioError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
         raise ScenarioError(f"{what} {path} is a folder, not a file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError:
+        zipped = path.read_bytes()[:4] == b"PK\x03\x04"
+        kind = ("a zip archive (an SSP or FMU needs its own suffix, .ssp or .fmu)" if zipped else
+                "not UTF-8 text")
+        raise ScenarioError(f"{what} {path} is {kind}: a scenario is a TOML text file") from None
+    except OSError as exc:
         raise ScenarioError(f"{what} {path} cannot be read: {exc}") from None
     try:
         return tomllib.loads(text)

@@ -199,10 +199,6 @@ def case_scenario(case: RegressionCase, fmu_dir: Optional[Path] = None) -> Scena
         scenario = Scenario(name=case.name, system=str(case.scenario), base_dir=case.scenario.parent, **timing)
     else:
         scenario = load_scenario(case.scenario)
-    if "seed" in case.overrides and not scenario.seed_parameters:
-        raise ScenarioError(f"case {case.name}: seed = {case.overrides['seed']} has no parameter to go to "
-                            f"(the scenario names no seed_parameters); write set = {{ \"plant.seed\" = "
-                            f"{case.overrides['seed']} }} instead")
     scenario = scenario.with_overrides(
         parameters={**scenario.parameters, **case.parameters},
         replace={**{k: (v if v.startswith(BUILTIN_PREFIX) else str(scenario.resolve(v)))
@@ -528,12 +524,18 @@ def _compare_signal(case: RegressionCase, col: str, now_t, now_v, base_t, base_v
 def _unmatched(case: RegressionCase, run: CaseRun) -> Optional[str]:
     """A ``compare`` pattern of the case that matches nothing the run has (a typo compares nothing), or a signal
     window outside the run (a window in ms, or past a shortened stop time, compares nothing either)."""
-    for what, patterns in (("metrics", case.metrics_compare), ("signals", case.signals_compare)):
+    # a tolerance or ignore pattern with a typo is as silent: it loosens or drops nothing
+    for what, key, patterns in (("metrics", "compare", case.metrics_compare),
+                                ("signals", "compare", case.signals_compare),
+                                ("metrics", "ignore", case.metrics_ignore),
+                                ("signals", "ignore", case.signals_ignore),
+                                ("metrics", "tolerance", [p for p, _ in case.metric_tolerances]),
+                                ("signals", "tolerance", [p for p, _ in case.signal_rules])):
         names = run.available.get(what, [])
         for pattern in patterns:
             if not name_matches_any(names, pattern):
                 shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
-                return (f"{what}.compare pattern {pattern!r} matches nothing the run has "
+                return (f"{what}.{key} pattern {pattern!r} matches nothing the run has "
                         f"({what}: {shown or 'none'})")
     t = run.signals.get("time")
     if case.signals_compare and t is not None and len(t):
@@ -678,29 +680,36 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
     -------
     list of CaseReport
 
-    Raises
-    ------
-    RegressionError, ScenarioError
-        For an unreadable baseline or scenario, or a system that cannot be built.
+    A case that cannot be run as written (an unreadable baseline or scenario, a system that
+    cannot be built, a seed out of range) is reported with its ``error``, and the other cases
+    are still run: one mistake does not hide the others' results.
     """
     reports = []
     for case in (builtin_cases() if cases is None else cases):
         if log is not None:
             log(f"running {case.name}" + (f": {case.description}" if case.description else ""))
-        baseline = read_baseline(case)
-        if baseline is None and not update:  # nothing to compare with: do not run
-            reports.append(compare_case(case, CaseRun({}, {}, {}), None))
-            continue
-        run = run_case(case, fmu_dir)
-        report = compare_case(case, run, baseline)
-        if update and run.error is None:
-            problem = _unmatched(case, run)
-            if problem is None:
-                report.changed = _changes(case, run, baseline)
-                write_baseline(case, run)
-            report.checks, report.error = [], problem
-        reports.append(report)
+        try:
+            reports.append(_regress_case(case, update, fmu_dir))
+        except AirbearingError as exc:  # the case's own input; other exceptions are bugs and propagate
+            text = str(exc)
+            prefix = f"case {case.name}: "  # the report's lines name the case already
+            reports.append(CaseReport(case, error=text[len(prefix):] if text.startswith(prefix) else text))
     return reports
+
+
+def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path]) -> CaseReport:
+    baseline = read_baseline(case)
+    if baseline is None and not update:  # nothing to compare with: do not run
+        return compare_case(case, CaseRun({}, {}, {}), None)
+    run = run_case(case, fmu_dir)
+    report = compare_case(case, run, baseline)
+    if update and run.error is None:
+        problem = _unmatched(case, run)
+        if problem is None:
+            report.changed = _changes(case, run, baseline)
+            write_baseline(case, run)
+        report.checks, report.error = [], problem
+    return report
 
 
 # -- reports -----------------------------------------------------------------------------------

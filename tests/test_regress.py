@@ -371,7 +371,50 @@ def test_case_naming_an_ssp_runs_the_same_numbers_as_its_scenario(lab, built_fmu
     assert (cases / "via_ssp.csv.gz").read_bytes() == (cases / "short.csv.gz").read_bytes()
     assert json.loads((cases / "via_ssp.json").read_text())["metrics"] == \
         json.loads((cases / "short.json").read_text())["metrics"]
-    assert main(["regress", str(cases / "regress_seeded.toml"), "--update", "--fmu-dir", str(fmu_dir)]) == 1
-    assert capsys.readouterr().err.splitlines()[-1] == (
-        "airbearing: error: case seeded: seed = 3 has no parameter to go to (the scenario names no "
-        'seed_parameters); write set = { "plant.seed" = 3 } instead')
+    # a case's seed reaches the SSP's seed parameter, as simulate's --seed does: other noise, another baseline
+    assert main(["regress", str(cases / "regress_seeded.toml"), "--update", "--fmu-dir", str(fmu_dir)]) == 0
+    assert (cases / "seeded.csv.gz").read_bytes() != (cases / "via_ssp.csv.gz").read_bytes()
+    assert json.loads((cases / "seeded.json").read_text())["metrics"] != \
+        json.loads((cases / "via_ssp.json").read_text())["metrics"]
+
+
+@pytest.mark.integration
+def test_a_tolerance_or_ignore_pattern_that_matches_nothing_is_an_error_not_a_silent_pass(lab, built_fmus, fmu_dir,
+                                                                                          capsys):
+    """A typo in a tolerance or ignore pattern loosened or dropped nothing, and the case passed."""
+    case_file = lab / "cases" / "regress_short.toml"
+    for text, what in (('[metrics]\ntolerance = { "settling_tim_s" = { abs = 0.05 } }\n',
+                        "metrics.tolerance pattern 'settling_tim_s'"),
+                       ('[signals]\ntolerance = { "plant.phy" = { abs = 1e-3 } }\n', "signals.tolerance pattern 'plant.phy'"),
+                       ('[signals]\nignore = ["plant.nosuch"]\n', "signals.ignore pattern 'plant.nosuch'"),
+                       ('[metrics]\nignore = ["gas_kgg"]\n', "metrics.ignore pattern 'gas_kgg'")):
+        _write(case_file, 'scenario = "../scenarios/short.toml"\n' + text)
+        assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 1
+        out = capsys.readouterr().out
+        assert f"short: baseline kept: {what} matches nothing the run has" in out, out
+        assert not (lab / "cases" / "short.json").exists()
+    _write(case_file, 'scenario = "../scenarios/short.toml"\n[signals]\ntolerance = { "plant.w_*" = { abs = 1e-3 } }\n')
+    assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 0
+
+
+@pytest.mark.integration
+def test_a_case_that_cannot_run_is_reported_and_the_others_still_run(lab, built_fmus, fmu_dir, capsys, tmp_path):
+    """One case naming a missing scenario, one with a seed out of range: each is a failed case in the report
+    and the JUnit file, and the good case before and after them is still run and reported."""
+    cases = lab / "cases"
+    _write(cases / "regress_missing.toml", 'scenario = "nosuch.toml"\n')
+    _write(cases / "regress_negative_seed.toml", 'scenario = "../scenarios/short.toml"\nseed = -5\n')
+    assert main(["regress", str(cases / "regress_short.toml"), "--update", "--fmu-dir", str(fmu_dir)]) == 0
+    capsys.readouterr()
+    junit = tmp_path / "r.xml"
+    # --update: each case is run (without it, a case with no baseline only says to make one)
+    assert main(["regress", str(cases / "regress_missing.toml"), str(cases / "regress_short.toml"),
+                 str(cases / "regress_negative_seed.toml"), "--update", "--junit-xml", str(junit),
+                 "--fmu-dir", str(fmu_dir)]) == 1
+    out = capsys.readouterr().out
+    assert f"missing: baseline kept: scenario file {cases / 'nosuch.toml'} does not exist" in out, out
+    assert re.search(r"^short: unchanged$", out, re.M), out
+    assert "negative_seed: baseline kept: seed = -5 must be a whole number from 0 to 2147483647" in out
+    assert "regress: baselines written for 1 case(s)" in out
+    xml = junit.read_text()
+    assert xml.count("<testcase") == 3 and xml.count("<error") == 2

@@ -244,3 +244,27 @@ def test_vary_seed_with_a_seed_parameter_of_its_own_is_refused():
     with pytest.raises(CampaignError, match=r"--vary seed varies the run's seed, but plant.seed has a value of its own"):
         make_design(scenario, [parse_vary("seed")], runs=3)
     assert len(make_design(scenario, [], runs=3)) == 3
+
+
+@pytest.mark.integration
+def test_a_varied_seed_parameter_is_what_each_run_uses_even_when_the_scenario_has_a_seed(built_fmus, fmu_dir,
+                                                                                          tmp_path):
+    """``--vary plant.seed=...`` on a scenario with ``seed = 1``: each run draws its own plant.seed (they
+    were all run with the scenario's seed, identical, while runs.csv listed the varied values); and a
+    seed parameter the scenario gives a value of its own keeps it in every run, as in a single run."""
+    assert SCENARIO.seed is not None
+    design = make_design(SCENARIO, [parse_vary("plant.seed=1,5")], runs=2)
+    table = run_campaign(SCENARIO, design, tmp_path / "varied", workers=0, fmu_dir=fmu_dir, stop_time=SHORT,
+                         plots=False).table
+    assert list(table["plant.seed"]) == [1, 5]
+    assert table.loc[0, "est_error_rms_deg"] != table.loc[1, "est_error_rms_deg"]
+    # run 1 (plant.seed = 5) is the campaign of the scenario seeded 5
+    five = SCENARIO.with_overrides(seed=5)
+    ref = run_campaign(five, make_design(five, [], runs=1), tmp_path / "five", workers=0, fmu_dir=fmu_dir,
+                       stop_time=SHORT, plots=False).table
+    assert table.loc[1, "est_error_rms_deg"] == ref.loc[0, "est_error_rms_deg"]
+    # plant.seed given by the scenario: every run keeps it, whatever the run's seed
+    own = SCENARIO.with_overrides(cli_parameters={"plant.seed": 5})
+    kept = run_campaign(own, make_design(own, [parse_vary("controller.k_db=1deg,1deg")], runs=2), tmp_path / "own",
+                        workers=0, fmu_dir=fmu_dir, stop_time=SHORT, plots=False).table
+    assert list(kept["est_error_rms_deg"]) == [ref.loc[0, "est_error_rms_deg"]] * 2

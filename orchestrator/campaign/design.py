@@ -115,6 +115,10 @@ def parse_vary(spec: str, max_points: int = MAX_RUNS) -> Variation:
         raise CampaignError(f"--vary {spec!r} must be 'seed' or COMPONENT.VARIABLE=VALUES "
                             "(a:b, a:b:n, linspace(a,b,n), v1,v2,..., uniform(a,b), normal(m,s))")
     m = _CALL.match(rhs)
+    unknown = re.match(r"^\s*([A-Za-z_]\w*)\s*\(", rhs)
+    if not m and unknown:
+        raise CampaignError(f"--vary {spec!r}: unknown function {unknown.group(1)}; use uniform(a,b), normal(m,s) "
+                            "or linspace(a,b,n)")
     if m:
         fn, inner = m.group(1), [p for p in m.group(2).split(",")]
         if fn == "linspace":
@@ -146,7 +150,11 @@ def parse_vary(spec: str, max_points: int = MAX_RUNS) -> Variation:
             return Variation(name, "list", tuple(np.linspace(_number(parts[0], spec), _number(parts[1], spec),
                                                              n).tolist()), spec)
         raise CampaignError(f"--vary {spec!r}: write a:b or a:b:n")
-    return Variation(name, "list", tuple(parse_value(v) for v in rhs.split(",")), spec)
+    items = rhs.split(",")
+    if any(not v.strip() for v in items):
+        raise CampaignError(f"--vary {spec!r}: an empty value in the list; write v1,v2,... with a value between "
+                            "every two commas")
+    return Variation(name, "list", tuple(parse_value(v) for v in items), spec)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ summary and the plots. It prints nothing: it returns a :class:`CampaignResult` a
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -21,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 from ..experiment import json_ready, parameter_value
-from ..scenario import Scenario
+from ..scenario import Scenario, ScenarioError
 from . import shipping
 from .design import CampaignError, RunSpec, Variation
 from .journal import Journal, iter_journal
@@ -125,6 +126,7 @@ def prepare_job(scenario: Scenario, fmu_dir: Optional[Path], stop_time: Optional
     varied = dict.fromkeys(n for s in design for n in s.parameters)
     for name in list(varied) + list(scenario.seed_parameters):
         system.variable(name)
+    _check_values(system, design)
     from ..seeds import SeedError, seed_targets
 
     targets = tuple(seed_targets(system, scenario.seed_parameters))
@@ -142,9 +144,29 @@ def prepare_job(scenario: Scenario, fmu_dir: Optional[Path], stop_time: Optional
     except ValueError as exc:
         raise CampaignError(str(exc)) from None
     local = tuple(sorted({a.sha256: p for p, a in archives.items()}.items()))
+    own = tuple(n for n in targets if n in scenario.parameters or n in scenario.cli_parameters)
     job = Job(blueprint, options, targets, outputs, reference, steady, reuse,
-              None, local, trajectories)
+              None, local, trajectories, own)
     return job, archives
+
+
+def _check_values(system, design: Sequence[RunSpec]) -> None:
+    """Every varied value fits its parameter (type, unit) before any run starts: a value that does not is
+    the same mistake in every run that draws it (CampaignError naming the parameter and the value)."""
+    from ..errors import CosimError
+
+    trial = copy.deepcopy(system)
+    seen: set = set()
+    for spec in design:
+        for name, value in spec.parameters.items():
+            key = (name, repr(value))
+            if key in seen:
+                continue
+            seen.add(key)
+            try:
+                trial.set_parameter(name, value)
+            except (CosimError, ScenarioError, ValueError) as exc:
+                raise CampaignError(f"--vary {name}: the value {value!r} does not fit: {exc}") from None
 
 
 def _digests(scenario: Scenario, job: Job, design: Sequence[RunSpec]) -> dict:

@@ -90,6 +90,10 @@ class Journal:
         """
         path = Path(out_dir) / JOURNAL_NAME
         header, previous = read_journal(path) if resume else (None, {})
+        if resume and header is None and path.is_file() and path.stat().st_size > 0:
+            # a journal whose header cannot be read: starting over would silently redo (and lose) its runs
+            raise CampaignError(f"{path} cannot be resumed: its first line is not a campaign journal's header "
+                                "(damaged?); run without --resume to start over, or use a new --out")
         if header is not None and header.get("campaign") != digests["campaign"]:
             theirs = header.get("parts") or {}
             differ = [k for k in digests if k != "campaign" and theirs.get(k) != digests[k]]

@@ -104,6 +104,9 @@ class Job:
     trajectories : str or None
         Folder (path or fsspec URL the workers can reach) where each run writes
         ``run_<k>.parquet`` with its recorded columns.
+    own_seeds : tuple of str
+        Seed parameters with a value of their own (the scenario's parameters, ``--set``): a run's
+        seed does not overwrite them, as in a single run (:func:`orchestrator.experiment.resolve_system`).
     """
 
     blueprint: Blueprint
@@ -116,6 +119,7 @@ class Job:
     plugin: Optional[str] = None
     local_paths: tuple = ()
     trajectories: Optional[str] = None
+    own_seeds: tuple = ()
 
 
 # -- per worker process and thread -----------------------------------------------------------------
@@ -280,7 +284,9 @@ def execute_run(job: Job, spec: RunSpec, paths: Mapping[str, str]) -> dict:
         system.set_parameters(spec.parameters)
         if spec.seed is not None:  # plant.seed as given, every other seed parameter derived (orchestrator/seeds.py)
             for name, value in assign_seeds(system, int(spec.seed), job.seed_parameters).items():
-                system.set_parameter(name, value)
+                # a seed parameter varied or given a value of its own keeps it, as in a single run
+                if name not in spec.parameters and name not in job.own_seeds:
+                    system.set_parameter(name, value)
         k_db = parameter_value(system, "controller.k_db", math.radians(1.0))
         if job.reuse:
             result = _pool().run(system, job.options, list(job.outputs))

@@ -19,6 +19,7 @@ The reader accepts what the writer writes and plain SSP 1.0 files from other too
 
 from __future__ import annotations
 
+import math
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -27,7 +28,8 @@ from typing import Optional, Union
 from xml.etree import ElementTree as ET
 
 from .archives import ArchiveError, parse_xml, remove_folder, safe_extract, temporary_folder
-from .errors import SspError
+from .errors import SspError, suggest
+from .execution import OptionsError
 from .master import SignalTable, SimulationOptions, System
 
 __all__ = ["write_ssp", "read_ssp", "SspContent", "NS"]
@@ -160,6 +162,9 @@ def write_ssp(system: System, path: Union[str, Path], options: Optional[Simulati
             params = ET.SubElement(pset, _q("ssv", "Parameters"))
             for var, value in comp.parameters.items():
                 v = info.variables[var]
+                if isinstance(value, float) and not math.isfinite(value):  # xs:double has no nan, libcosim reads none
+                    raise SspError(f"{comp.name}.{var} = {value!r} cannot be written into an SSP file: its parameter "
+                                   "values are finite numbers; give a finite value")
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": var})
                 typ = "Integer" if v.type == "Enumeration" else v.type
                 attrs = {"value": _literal(value)}
@@ -328,6 +333,30 @@ def read_ssp(path: Union[str, Path], folder: Optional[Union[str, Path]] = None,
     return _read_extracted(path, base, allow_external)
 
 
+#: the SSP connector kinds that are FMI 2.0 causalities (checked against the FMU's)
+_FMI_KINDS = {"input", "output", "parameter", "calculatedParameter"}
+_SSC_TYPES = {"Real", "Integer", "Boolean", "String", "Enumeration"}
+
+
+def _check_connectors(path: Path, cel, name: str, source: str, info) -> None:
+    """A component's declared ``ssd:Connector`` elements agree with its FMU: the variable exists, with
+    that causality and type (a declaration that contradicts the FMU is a mistake in the file, not a
+    connector the master could honour)."""
+    for cn in cel.iter(_q("ssd", "Connector")):
+        cname, kind = cn.get("name"), cn.get("kind")
+        v = info.variables.get(cname)
+        if v is None:
+            raise SspError(f"{path}: component {name!r} declares connector {cname!r}, which its FMU {source} does "
+                           f"not have{suggest(cname, info.variables)}; correct the connector's name")
+        if kind in _FMI_KINDS and kind != v.causality:
+            raise SspError(f"{path}: component {name!r} declares connector {cname!r} as {kind}, but its FMU "
+                           f"{source} has it as {v.causality}; correct the connector's kind")
+        types = [child.tag.split("}")[-1] for child in cn if child.tag.split("}")[-1] in _SSC_TYPES]
+        if types and types[0] != v.type and (types[0], v.type) != ("Integer", "Enumeration"):
+            raise SspError(f"{path}: component {name!r} declares connector {cname!r} as {types[0]}, but its FMU "
+                           f"{source} has it as {v.type}; correct the connector's type")
+
+
 def _read_extracted(path: Path, base: Path, allow_external: bool) -> SspContent:
     if path.is_file():
         try:
@@ -367,7 +396,10 @@ def _read_extracted(path: Path, base: Path, allow_external: bool) -> SspContent:
         inside = base.resolve()
         if not allow_external and inside not in fmu.parents:
             raise SspError(f"{path}: component {name!r} has source {source!r}, which is outside the SSP; only FMUs "
-                           "inside the archive are loaded (read_ssp(..., allow_external=True) allows others)")
+                           "inside the archive are loaded: put the FMU into the archive (resources/) and name it there")
+        if not fmu.is_file():
+            raise SspError(f"{path}: component {name!r} has source {source!r}, which is not in the "
+                           f"{'archive' if path.is_file() else 'folder'}; add the FMU there or correct the source")
         params: dict = {}
         for binding in cel.iter(_q("ssd", "ParameterBinding")):
             src = binding.get("source")
@@ -385,8 +417,14 @@ def _read_extracted(path: Path, base: Path, allow_external: bool) -> SspContent:
             if values is not None:
                 params.update(_parameters(values, f"component {name}"))
         system.add_component(name, fmu, parameters=params)
+        _check_connectors(path, cel, name, source, system.info(name))
     connections = sysel.find(_q("ssd", "Connections"))
     for c in (connections if connections is not None else []):
+        missing = [a for a in ("startElement", "startConnector", "endElement", "endConnector") if not c.get(a)]
+        if missing:
+            given = ", ".join(f"{k}={v!r}" for k, v in c.attrib.items()) or "no attributes"
+            raise SspError(f"{path}: an ssd:Connection ({given}) has no {', '.join(missing)}; a connection names "
+                           "the element and connector of both its ends")
         start = f"{c.get('startElement')}.{c.get('startConnector')}"
         end = f"{c.get('endElement')}.{c.get('endConnector')}"
         feedback, convert = flags.get((start, end), (False, False))
@@ -394,18 +432,31 @@ def _read_extracted(path: Path, base: Path, allow_external: bool) -> SspContent:
     options = None
     de = root.find(_q("ssd", "DefaultExperiment"))
     if de is not None:
-        system.default_experiment = {k: float(v) for k, v in de.attrib.items() if k in ("startTime", "stopTime")}
+        def seconds(element, attribute: str, what: str) -> float:
+            text = element.get(attribute)
+            try:
+                return float(text)
+            except ValueError:
+                raise SspError(f"{path}: SystemStructure.ssd: {what} {attribute} = {text!r} is not a number of "
+                               "seconds; write a decimal number in s") from None
+
+        system.default_experiment = {k: seconds(de, k, "DefaultExperiment") for k in ("startTime", "stopTime")
+                                     if de.get(k) is not None}
         step, algorithm, order = 0.05, "gauss-seidel", None
         osp = de.find(f".//{_q('osp', 'FixedStepAlgorithm')}")
         if osp is not None and osp.get("baseStepSize"):
-            step = float(osp.get("baseStepSize"))
+            step = seconds(osp, "baseStepSize", "osp:FixedStepAlgorithm")
         exp = de.find(f".//{_q('cosim', 'Experiment')}")
         if exp is not None:
-            step = float(exp.get("step", step))
+            if exp.get("step") is not None:
+                step = seconds(exp, "step", "cosim:Experiment")
             algorithm = exp.get("algorithm", algorithm)
             order = tuple(exp.get("order").split()) if exp.get("order") else None
         if de.get("stopTime") is not None:
-            options = SimulationOptions(stop_time=float(de.get("stopTime")),
-                                        start_time=float(de.get("startTime", "0")), step=step,
-                                        algorithm=algorithm, order=order)
+            try:
+                options = SimulationOptions(stop_time=system.default_experiment["stopTime"],
+                                            start_time=system.default_experiment.get("startTime", 0.0), step=step,
+                                            algorithm=algorithm, order=order)
+            except OptionsError as exc:
+                raise SspError(f"{path}: its DefaultExperiment: {exc}; correct it in SystemStructure.ssd") from None
     return SspContent(system, options, base)

@@ -364,7 +364,9 @@ class System:
                                        f"{conn.end} is {ev.type}, and that conversion is not offered", **where)
             if not conn.convert:
                 raise ConnectionError_(f"cannot connect {conn}: type mismatch, {conn.start} is {sv.type} and "
-                                       f"{conn.end} is {ev.type}; pass convert=True to convert explicitly",
+                                       f"{conn.end} is {ev.type}; mark the connection as converting to convert explicitly "
+                                       "(System.connect(..., convert=True); in an SSP, a cosim:Connection with "
+                                       "convert=\"true\" in its org.airbearing.cosim annotation)",
                                        **where)
         if sv.unit and ev.unit and sv.unit != ev.unit:
             raise ConnectionError_(f"cannot connect {conn}: unit mismatch, {conn.start} is in {sv.unit!r} and "

@@ -108,7 +108,7 @@ def test_ssp_sources_outside_the_archive_are_refused(tmp_path, source):
     ssp = _ssp_with(tmp_path, source)
     with pytest.raises(SspError, match="not a file inside the SSP"):
         check_ssp_sources(ssp)
-    with pytest.raises((SspError, FmuLoadError), match=r"outside the SSP|does not exist"):
+    with pytest.raises((SspError, FmuLoadError), match=r"outside the SSP|does not exist|which is not in the archive"):
         read_ssp(ssp, tmp_path / "x")
 
 

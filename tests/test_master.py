@@ -125,7 +125,7 @@ def test_integer_to_real_needs_convert(test_fmus):
     system = chain(test_fmus)
     system.add_component("g2", test_fmus["gain"])
     with pytest.raises(ConnectionError_, match=r"type mismatch, source.n is Integer and g2.u is Real; "
-                                               r"pass convert=True"):
+                                               r"mark the connection as converting .*convert=True"):
         system.connect("source.n", "g2.u")
     system.connect("source.n", "g2.u", convert=True)
     system.connect("source.flag", "g2.ub")

@@ -64,3 +64,35 @@ def test_not_an_ssp(tmp_path):
     bad.write_text("nope")
     with pytest.raises(SspError, match=r"bad.ssp is not an SSP file \(not a zip archive\)"):
         read_ssp(bad)
+
+
+def _edited(path, tmp_path, old: str, new: str, name: str):
+    """A copy of the SSP at ``path`` with ``old`` replaced by ``new`` in its SystemStructure.ssd."""
+    out = tmp_path / name
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.namelist():
+            data = src.read(item)
+            if item == "SystemStructure.ssd":
+                text = data.decode()
+                assert old in text
+                data = text.replace(old, new, 1).encode()
+            dst.writestr(item, data)
+    return out
+
+
+def test_a_connector_that_contradicts_the_fmu_is_refused(test_fmus, tmp_path):  # noqa: F811
+    """A declared connector another tool (or a hand) got wrong: not the FMU's name, kind or type. Read
+    silently, the file said one thing and the run did another."""
+    path = write_ssp(loop_system(test_fmus), tmp_path / "sys.ssp", SimulationOptions(stop_time=1.0, step=0.1))
+    for old, new, message in (
+            ('<ssd:Connector name="k" kind="parameter"', '<ssd:Connector name="kk" kind="parameter"',
+             r"component 'gain' declares connector 'kk', which its FMU resources/OtGain.fmu does not have; did you "
+             r"mean k"),
+            ('<ssd:Connector name="k" kind="parameter"', '<ssd:Connector name="k" kind="output"',
+             r"declares connector 'k' as output, but its FMU resources/OtGain.fmu has it as parameter"),
+            ('<ssd:Connector name="y" kind="output">\n            <ssc:Real',
+             '<ssd:Connector name="y" kind="output">\n            <ssc:String',
+             r"declares connector 'y' as String, but its FMU .* has it as Real")):
+        with pytest.raises(SspError, match=message):
+            read_ssp(_edited(path, tmp_path, old, new, "edited.ssp"), tmp_path / "x")
+    assert list(read_ssp(path, tmp_path / "y").system.components) == ["source", "gain", "gain2"]

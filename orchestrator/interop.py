@@ -26,6 +26,7 @@ Two things other tools need from us:
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import site
 import sys
@@ -38,7 +39,7 @@ import numpy as np
 
 from .errors import CosimError
 
-__all__ = ["LibcosimError", "LibcosimResult", "run_libcosim", "HostEnvironment", "host_environment",
+__all__ = ["LibcosimError", "LibcosimResult", "run_libcosim", "run_libcosim_isolated", "HostEnvironment", "host_environment",
            "find_libpython", "NS_PER_S"]
 
 PathLike = Union[str, Path]
@@ -181,6 +182,11 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step: Optional[float] = N
     path = Path(ssp_path).resolve()
     if not path.exists():
         raise LibcosimError(f"SSP file {path} does not exist")
+    if not (math.isfinite(stop_time) and 0.0 < stop_time < 1e9):
+        raise LibcosimError(f"stop time {stop_time!r} s must be a finite number of seconds > 0 (and below 1e9)")
+    if step is not None and not (math.isfinite(step) and 1e-9 <= step <= stop_time):
+        raise LibcosimError(f"step {step!r} s must be a finite number of seconds from 1 ns to the stop time "
+                            f"{stop_time:g} s")
     if path.is_file():
         from .ssp import check_ssp_sources
 
@@ -248,6 +254,83 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step: Optional[float] = N
         steps = np.arange(n, dtype=np.int64)
     del execution  # frees the slaves (fmi2Terminate, fmi2FreeInstance) now, not at interpreter exit
     return LibcosimResult(time_ns, time_ns / NS_PER_S, steps, columns, string_values, causality, step_ns)
+
+
+def _libcosim_child(args: tuple, result_path: str, log_path: str) -> None:
+    """In a child process: :func:`run_libcosim` with the process's output into ``log_path`` and the result
+    (or the LibcosimError's message) pickled into ``result_path``."""
+    import pickle
+
+    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.dup2(log, 1)  # libcosim's console log and the FMUs' messages, written by C++ to the file descriptors
+    os.dup2(log, 2)
+    from fmus.errors import AirbearingError
+
+    try:
+        outcome = ("ok", run_libcosim(*args))
+    except AirbearingError as exc:  # the file's or the FMUs' fault, said in one line (a bug: the traceback, logged)
+        outcome = ("error", str(exc), getattr(exc, "time", None))
+    with open(result_path, "wb") as handle:
+        pickle.dump(outcome, handle)
+    sys.stdout.flush()
+    sys.stderr.flush()
+
+
+def _log_errors(text: str) -> list[str]:
+    """The error and fatal lines of libcosim's console log, without their time stamp and thread."""
+    out = []
+    for line in text.splitlines():
+        for level in ("[error]", "[fatal]"):
+            if level in line:
+                out.append(line.split(level, 1)[1].strip())
+    return out
+
+
+def run_libcosim_isolated(ssp_path: PathLike, stop_time: float, step: Optional[float] = None,
+                          log_level: str = "warning") -> tuple[LibcosimResult, str]:
+    """:func:`run_libcosim` in a child process: the result and libcosim's console log.
+
+    libcosim 0.10 (libcosimpy 0.0.6) ends its process with ``std::terminate`` (SIGABRT) when
+    an FMU fails while the execution initialises, so that a Python host would die with it;
+    in a child, that failure becomes a :class:`LibcosimError` naming the FMU's message.
+
+    Raises
+    ------
+    LibcosimError
+        What :func:`run_libcosim` raises, and a child that ended without a result (its signal
+        and the error lines of libcosim's log).
+    """
+    import multiprocessing
+    import pickle
+    import signal
+    import tempfile
+
+    import glob
+    import shutil
+
+    extracted = os.path.join(tempfile.gettempdir(), "libcosim_*")  # libcosim's own unpacked FMUs
+    before = set(glob.glob(extracted))
+    with tempfile.TemporaryDirectory(prefix="airbearing_libcosim_") as tmp:
+        result_path, log_path = os.path.join(tmp, "result.pickle"), os.path.join(tmp, "log.txt")
+        child = multiprocessing.get_context("spawn").Process(
+            target=_libcosim_child, args=((str(ssp_path), stop_time, step, log_level), result_path, log_path))
+        child.start()
+        child.join()
+        log = Path(log_path).read_text(errors="replace") if os.path.exists(log_path) else ""
+        if os.path.exists(result_path) and child.exitcode == 0:
+            with open(result_path, "rb") as handle:
+                outcome = pickle.load(handle)
+            if outcome[0] == "error":
+                raise LibcosimError(outcome[1], time=outcome[2])
+            return outcome[1], log
+    for folder in set(glob.glob(extracted)) - before:  # an aborted libcosim leaves them behind
+        shutil.rmtree(folder, ignore_errors=True)
+    code = child.exitcode
+    how = (f"was killed by {signal.Signals(-code).name}" if code is not None and code < 0 else
+           f"ended with status {code}")
+    errors = _log_errors(log) or [line for line in log.splitlines() if line.strip()][-1:]
+    raise LibcosimError(f"libcosim {how} running {ssp_path}"
+                        + (f": {errors[0].strip()}" if errors else " (its log is empty)"))
 
 
 # -- non-Python hosts ----------------------------------------------------------------------------

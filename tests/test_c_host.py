@@ -236,7 +236,7 @@ def test_host_env_is_a_diagnostic(built_fmus, tmp_path, capsys, monkeypatch):
     assert main(["host-env", fmu]) == 1
     captured = capsys.readouterr()
     assert f"override {tmp_path / 'missing.cfg'} (missing" in captured.out
-    assert "missing: install it, or name another Python in $AIRBEARING_FMU_PYTHON" in captured.err
+    assert "missing: install it, or name another Python in $AIRBEARING_FMU_PYTHON" in captured.err.replace("\n", " ")
 
 
 def test_binaries_rebuild_from_the_fmus_sources(host_binary, unzipped, tmp_path):

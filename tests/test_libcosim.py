@@ -147,3 +147,20 @@ def test_libcosim_is_bit_identical_at_a_binary_exact_step(built_fmus, tmp_path):
     assert lc.step_ns == 62_500_000
     diffs = _differences(lc, ours)
     assert {k: v for k, v in diffs.items() if v != 0.0} == {}
+
+
+def test_an_fmu_failing_its_initialisation_in_libcosim_is_one_line_not_an_abort(built_fmus, tmp_path, capsys):
+    """libcosim ends its process with std::terminate (SIGABRT) when an FMU fails while the execution
+    initialises: ``cosim-libcosim`` runs it in a child process and says which FMU failed and why."""
+    from orchestrator.cli import main
+    from orchestrator.ssp import write_ssp
+
+    system, options = _system(built_fmus["plant"].parent)
+    system.set_parameter("controller.k_db", -1.0)  # refused by the controller at initialisation
+    ssp = write_ssp(system, tmp_path / "bad.ssp", replace(options, stop_time=1.0), name="bad")
+    capsys.readouterr()
+    assert main(["cosim-libcosim", str(ssp), "--stop-time", "1", "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"airbearing: error: libcosim was killed by SIGABRT running {ssp}: ")
+    assert "controller: initialisation failed: parameter k_db = -1.0 is not allowed" in err[-1]
+    assert not (tmp_path / "out" / "results.csv").exists()

@@ -56,6 +56,10 @@ class RuntimeBuildError(BuildError):
     """The runtime could not be compiled or put into an FMU (a :class:`fmus.build.BuildError`)."""
 
 
+class InterpreterCheckError(BuildError, ValueError):
+    """What :func:`check_interpreter` was given is no FMU of ours, or the override is no config file."""
+
+
 @dataclass(frozen=True)
 class PythonTarget:
     """The Python an FMU's runtime is built for and starts in a non-Python host.
@@ -347,20 +351,36 @@ def check_interpreter(fmu: Path | str | None = None) -> InterpreterCheck:
     values: dict[str, list[str]]
     if fmu is not None:
         fmu = Path(fmu)
-        with zipfile.ZipFile(fmu) as z:
-            try:
-                values = read_config(z.read(f"resources/{CONFIG_NAME}").decode())
-            except KeyError:
-                values = {}
-        source = f"{fmu}: resources/{CONFIG_NAME}" if values else f"{fmu}: no {CONFIG_NAME} (not our runtime)"
+        try:
+            with zipfile.ZipFile(fmu) as z:
+                names = set(z.namelist())
+                text = z.read(f"resources/{CONFIG_NAME}").decode() if f"resources/{CONFIG_NAME}" in names else None
+        except (zipfile.BadZipFile, EOFError) as exc:
+            raise InterpreterCheckError(f"{fmu} is not an FMU (not a readable zip archive: {exc})") from None
+        if "modelDescription.xml" not in names:
+            raise InterpreterCheckError(f"{fmu} is not an FMU (no modelDescription.xml)")
+        if text is None:
+            raise InterpreterCheckError(f"{fmu} has no resources/{CONFIG_NAME}: it was not built with this "
+                                        "project's runtime, so there is no Python of ours to check (an FMU in C "
+                                        "needs none; another tool's Python FMU is that tool's to check)")
+        values = read_config(text)
+        source = f"{fmu}: resources/{CONFIG_NAME}"
     else:
         target = current_python()
         values = read_config(config_text(target))
         source = f"this Python ({sys.executable}), as a build would record it"
     over = override_file()
     if over is not None:
+        if over.is_dir():
+            raise InterpreterCheckError(f"the override {over} is a folder; it names a config file (lines version, "
+                                        "libpython, home, site; docs/interop.md)")
         if over.is_file():
-            extra = read_config(over.read_text())
+            try:
+                extra = read_config(over.read_text(encoding="utf-8"))
+            except UnicodeDecodeError:
+                raise InterpreterCheckError(f"the override {over} is not a text file (an interpreter?); it names a "
+                                            "config file (lines version, libpython, home, site; docs/interop.md), "
+                                            "not the Python itself") from None
             values.update({k: v for k, v in extra.items() if k in ("version", "libpython", "home", "site")})
             source = f"override {over}"
         else:

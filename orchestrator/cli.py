@@ -71,6 +71,9 @@ def _load(args) -> "Scenario":  # noqa: F821
     mapping.update({k: str(Path(v).resolve()) for k, v in _parse_pairs(args.mapping, "--mapping").items()})
     parameters = dict(scenario.cli_parameters)
     for name, value in _parse_pairs(args.set, "--set").items():
+        comp, dot, var = name.partition(".")
+        if not (dot and comp and var):
+            raise UsageError(f"--set {name}={value}: the name must be component.variable (e.g. plant.{name or 'psi0'})")
         parsed = parse_quantity(value)
         if isinstance(parsed, str):
             try:
@@ -113,6 +116,8 @@ def cmd_validate(args) -> int:
     if problems:
         for p in problems:
             print(f"{path}: {p}")
+        print(f"airbearing: error: {path}: fmpy validate found {len(problems)} problem{'s' if len(problems) > 1 else ''}"
+              " (above)", file=sys.stderr)
         return EXIT_FAILED
     print(f"{path}: no problems found")
     return EXIT_OK
@@ -199,8 +204,9 @@ def cmd_simulate(args) -> int:
     s = outcome.summary
     if outcome.error is not None:
         print(f"airbearing: error: {outcome.error}", file=sys.stderr)
-        print(f"airbearing: the rows done so far are in {results}; summary in {out / 'summary.json'}",
-              file=sys.stderr)
+        rows = (f"the rows done so far are in {results}" if results.is_file() else
+                "no row was computed (the run failed before its first step)")
+        print(f"airbearing: {rows}; summary in {out / 'summary.json'}", file=sys.stderr)
         return EXIT_FAILED
     _print_summary(s)
     print(f"results: {results}\nsummary: {out / 'summary.json'}\nplots:   "
@@ -216,11 +222,19 @@ def _fmt(values, digits: int = 3) -> str:
     return "(" + ", ".join("-" if v is None else f"{v:.{digits}f}" for v in values) + ")"
 
 
+def _seed_text(s: dict) -> str:
+    """The run's seed as used: unused when every seed parameter had a value of its own (``--set``)."""
+    if s["seed"] is None or s.get("seeds"):
+        return f"seed {s['seed']}"
+    own = [f"{k} = {v}" for k, v in (s.get("parameters") or {}).items() if k.rsplit(".", 1)[-1] == "seed"]
+    return f"seed {s['seed']} unused ({', '.join(own) or 'no seed parameter'} given its own value)"
+
+
 def _print_summary(s: dict) -> None:
     m = s.get("metrics", {})
     est = s.get("estimator") or {}
     print(f"scenario {s['scenario']}: {s['algorithm']} order {s.get('order')}, step {s['step_s']} s, "
-          f"stop {s['stop_time_s']} s, seed {s['seed']}")
+          f"stop {s['stop_time_s']} s, {_seed_text(s)}")
     if s.get("terminated_by"):
         print(f"ended at t = {s['end_time_s']:.6g} s by {s['terminated_by']} (the FMU terminated the simulation)")
     if s.get("kind") == "generic system":
@@ -282,8 +296,16 @@ def cmd_export_ssp(args) -> int:
     if Path(args.output).suffix.lower() in (".toml", ".ssd"):  # the arguments swapped: do not write over a scenario
         raise InputError(f"the SSP file to write, {args.output}, is a {Path(args.output).suffix} file: the output "
                          "comes first (airbearing export-ssp OUT.ssp [SCENARIO.toml])")
+    out = Path(args.output)
+    if out.is_file() and out.suffix.lower() != ".ssp":  # a results CSV, an FMU, a note: never written over
+        raise InputError(f"{out} exists and is not an SSP file ({out.suffix or 'no suffix'}); export-ssp writes "
+                         f"over .ssp files only: name a .ssp file, e.g. {out.with_suffix('.ssp')}")
     scenario = _load(args)
     system, options = build_system(scenario, args.fmu_dir)
+    if options.order:  # an order the run would refuse is not written into the file
+        from .ordering import check_order
+
+        check_order(system, options.order)
     output = _output_file(Path(args.output), "the SSP file", scenario.name + ".ssp")
     path = write_ssp(system, output, options, name=scenario.name)
     print(f"wrote {path} ({', '.join(system.components)}; {len(system.connections)} connections)")
@@ -308,8 +330,10 @@ def cmd_analyse(args) -> int:
         source = run_dir
     if source is not None and not source.exists():
         raise InputError(f"{source} does not exist (give a results folder, a results CSV or a scenario TOML)")
+    if args.ssp is not None and Path(args.ssp).is_dir():
+        raise InputError(f"--ssp {args.ssp} is a folder; give the .ssp file of the run's system")
     if args.ssp is not None and not Path(args.ssp).is_file():
-        raise UsageError(f"SSP file {args.ssp} does not exist")
+        raise InputError(f"--ssp: SSP file {args.ssp} does not exist")
     if args.out:
         out = Path(args.out)
     elif source is None:
@@ -408,6 +432,10 @@ def cmd_campaign(args) -> int:
     trajectories = None
     if args.keep_trajectories is not None:
         trajectories = args.keep_trajectories or str(out / "trajectories")
+        local = Path(trajectories) if "://" not in trajectories else None
+        if local is not None and local.exists() and not local.is_dir():
+            raise InputError(f"--keep-trajectories {local} is a file; it names the folder (or URL) the runs' "
+                             "trajectories are written into")
     bar = tqdm(total=len(design), unit="run", desc=scenario.name, file=sys.stderr, delay=1.0)
     failed = [0]
 
@@ -452,7 +480,7 @@ def cmd_trade_study(args) -> int:
 
     if args.seeds < 1:
         raise InputError(f"--seeds {args.seeds}: at least 1 seed is needed")
-    doc = run_trade_study(args.out, seeds=args.seeds, fmu_dir=args.fmu_dir,
+    doc = run_trade_study(_out_folder(args.out), seeds=args.seeds, fmu_dir=args.fmu_dir,
                           log=lambda line: print(line, file=sys.stderr))
     print(f"{'law':12s} {'tuning':28s} {'manoeuvre':9s} {'settling s':>10s} {'RMS deg':>8s} {'max deg':>8s} "
           f"{'firings':>8s} {'gas g':>7s}")
@@ -497,15 +525,15 @@ def cmd_host_env(args) -> int:
     bad = [c for c in checks if not c.ok]
     for c in bad:
         missing = ", ".join(f"{k} {v}".strip() for k, v, ok, _ in c.items if not ok)
-        print(f"airbearing host-env: {c.fmu or 'this Python'}: {missing} missing: install it, or name another "
-              f"Python in $AIRBEARING_FMU_PYTHON", file=sys.stderr)
+        print(f"airbearing: error: host-env: {c.fmu or 'this Python'}: {missing} missing: install it, or name "
+              f"another Python in $AIRBEARING_FMU_PYTHON", file=sys.stderr)
     return EXIT_FAILED if bad else EXIT_OK
 
 
 def cmd_cosim_libcosim(args) -> int:
     import numpy as np
 
-    from .interop import run_libcosim
+    from .interop import run_libcosim_isolated
     from .results import CsvWriter
 
     path = Path(args.ssp)
@@ -517,7 +545,9 @@ def cmd_cosim_libcosim(args) -> int:
 
         stop = scenario_from_ssp(path).stop_time
     out = _out_folder(args.out or Path(f"out/libcosim-{path.stem}"))
-    result = run_libcosim(path, stop, step=args.step)
+    result, log = run_libcosim_isolated(path, stop, step=args.step)
+    if log.strip():
+        print(log.rstrip(), file=sys.stderr)  # libcosim's warnings, as it printed them
     columns = result.outputs() if not args.all else result.columns
     names = list(columns)
     csv = out / "results.csv"
@@ -537,6 +567,13 @@ def _out_folder(out: Path) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--out {out}: cannot make the folder ({exc.strerror or exc})") from None
+    try:  # found now, not after the work: a folder we may not write into (permissions, read-only mounts)
+        import tempfile
+
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".airbearing-write-test-"):
+            pass
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot write into the folder ({exc.strerror or exc})") from None
     return out
 
 
@@ -724,10 +761,20 @@ def cmd_compare(args) -> int:
     if len(set(labels)) != len(labels):
         for i, r in enumerate(runs):
             r.label = f"{i + 1}:{r.label}"
+    if any(not s.strip() for item in (args.signal or []) for s in item.split(",")):
+        raise UsageError("--signal: an empty name; give component.variable names (comma-separated or repeated)")
     signals = [s for item in (args.signal or []) for s in item.split(",") if s]
     diffs = compare_runs(runs, signals or None)
     out = Path(args.out) if args.out else None
     print(f"reference: {runs[0].label} ({runs[0].path})")
+    from .compare import overlap
+
+    for run in runs[1:]:
+        t0, t1 = overlap(runs[0], run)
+        if (t0, t1) != (float(runs[0].time[0]), float(runs[0].time[-1])) or (t0, t1) != (float(run.time[0]),
+                                                                                        float(run.time[-1])):
+            print(f"note: {run.label} covers t = {run.time[0]:g} .. {run.time[-1]:g} s, the reference "
+                  f"{runs[0].time[0]:g} .. {runs[0].time[-1]:g} s: compared over {t0:g} .. {t1:g} s only")
     print(f"{'signal':32} {'run':24} {'max |diff|':>12} {'at t [s]':>10} {'max rel':>10}")
     for d in diffs:
         print(f"{d.signal:32} {d.run:24} {d.max_abs:12.4g} {d.at_time:10.4g} {d.max_rel:10.3g}"
@@ -766,7 +813,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="name-mapping file for a replacement whose variable names differ")
     p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE",
                    help="override a parameter: SI, or with a unit ('1 deg', '-3 deg/s', '0.5 s')")
-    p.add_argument("--fmu-dir", type=Path, default=None, help="build folder of our FMUs (default build/fmus)")
+    p.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs (default build/fmus)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -775,7 +822,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     b = sub.add_parser("build", help="build the three FMUs into the build folder")
-    b.add_argument("--out", type=Path, default=None, help="build folder (default build/fmus)")
+    b.add_argument("--out", type=_path, default=None, help="build folder (default build/fmus)")
     b.add_argument("--force", action="store_true", help="rebuild even when up to date")
     b.set_defaults(func=cmd_build)
 
@@ -787,7 +834,7 @@ def _parser() -> argparse.ArgumentParser:
                        "FKEq)")
     s.add_argument("scenario", nargs="?", help="scenario TOML or SSP file (default: the chapter-6 scenario)")
     add_run_options(s)
-    s.add_argument("--out", type=Path, help="output folder (default out/<scenario name>)")
+    s.add_argument("--out", type=_path, help="output folder (default out/<scenario name>)")
     s.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     s.add_argument("--record-every", type=int, metavar="N", help="record every N-th row and the last (default 1)")
     s.add_argument("--max-rows", type=int, metavar="N", help="the most rows the run may record (default 5000000)")
@@ -804,7 +851,7 @@ def _parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser("export-ssp", help="write a scenario's system (default: the reference loop) as SSP")
-    e.add_argument("output", type=Path, help="the .ssp file to write")
+    e.add_argument("output", type=_path, help="the .ssp file to write")
     e.add_argument("scenario", nargs="?", help="scenario TOML file (default: the chapter-6 scenario)")
     add_run_options(e)
     e.set_defaults(func=cmd_export_ssp)
@@ -814,7 +861,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--file", default="docs/interface.md", help="the page holding the tables (default "
                    "docs/interface.md)")
     d.add_argument("--check", action="store_true", help="only check that the tables are current")
-    d.add_argument("--fmu-dir", type=Path, default=None)
+    d.add_argument("--fmu-dir", type=_path, default=None)
     d.set_defaults(func=cmd_docs)
 
     bn = sub.add_parser("bench", help="run the estimator on a recording (CSV or BROAD .mat), with self-alignment")
@@ -843,16 +890,16 @@ def _parser() -> argparse.ArgumentParser:
     bn.add_argument("--gyro-timing", choices=("auto", "start", "end"), default=defaults.gyro_timing,
                     help="which step a gyro sample drives: start (the step from its time stamp), end (the step "
                          "ending at it, BROAD's) or auto (default: end for BROAD, start otherwise)")
-    bn.add_argument("--out", type=Path, help="output folder (default out/bench-<recording name>)")
-    bn.add_argument("--fmu-dir", type=Path, default=None, help="build folder of the FMUs")
+    bn.add_argument("--out", type=_path, help="output folder (default out/bench-<recording name>)")
+    bn.add_argument("--fmu-dir", type=_path, default=None, help="build folder of the FMUs")
     bn.add_argument("--no-plots", action="store_true")
     bn.set_defaults(func=cmd_bench)
 
     a = sub.add_parser("analyse", help="phase plane, linearised loop and limit cycle (python-control)")
     a.add_argument("source", nargs="?", help="results folder, results CSV (ours or libcosim's) or scenario TOML "
                    "(default: chapter-6 parameters)")
-    a.add_argument("--out", type=Path, help="output folder (default RESULTS/analysis, or CSV-STEM-analysis beside a CSV)")
-    a.add_argument("--ssp", type=Path, default=None, help="the system's SSP file, for a CSV without summary.json "
+    a.add_argument("--out", type=_path, help="output folder (default RESULTS/analysis, or CSV-STEM-analysis beside a CSV)")
+    a.add_argument("--ssp", type=_path, default=None, help="the system's SSP file, for a CSV without summary.json "
                    "(e.g. libcosim's; its algorithm is then taken as Jacobi)")
     a.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default=None,
                    help="the run's master algorithm, if not recorded in summary.json")
@@ -866,11 +913,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("path", nargs="*", help="case files (regress_*.toml) or folders searched for them "
                    "(default the built-in cases; a built-in case's name also works)")
     r.add_argument("--update", action="store_true", help="write or rewrite the baselines and print what changed")
-    r.add_argument("--baselines", "--baseline-dir", dest="baselines", type=Path, default=None, metavar="DIR",
+    r.add_argument("--baselines", "--baseline-dir", dest="baselines", type=_path, default=None, metavar="DIR",
                    help="baseline folder (default beside each case file)")
-    r.add_argument("--junit-xml", type=Path, default=None, metavar="FILE", help="write a JUnit XML report")
+    r.add_argument("--junit-xml", type=_path, default=None, metavar="FILE", help="write a JUnit XML report")
     r.add_argument("--table", action="store_true", help="print every check, passed or not, as a table")
-    r.add_argument("--fmu-dir", type=Path, default=None, help="build folder of our FMUs")
+    r.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs")
     r.set_defaults(func=cmd_regress)
 
     c = sub.add_parser("campaign", help="run a scenario many times (seeds, grids, random draws) on Dask")
@@ -889,7 +936,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=2, help="local Dask worker processes (0: in this process)")
     c.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on an existing Dask cluster")
     c.add_argument("--no-reuse", action="store_true", help="load the FMUs again for every run")
-    c.add_argument("--out", type=Path, help="output folder (default out/campaign-<scenario name>)")
+    c.add_argument("--out", type=_path, help="output folder (default out/campaign-<scenario name>)")
     c.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     c.add_argument("--resume", action="store_true", help="run only the runs that --out lacks or records as "
                    "failed (the same campaign: same scenario, design and FMUs)")
@@ -919,14 +966,14 @@ def _parser() -> argparse.ArgumentParser:
                     "is the reference")
     cp.add_argument("--signal", action="append", metavar="NAME[,NAME]",
                     help="signals to compare (default every shared one)")
-    cp.add_argument("--out", type=Path, help="folder for differences.csv and the overlay PNGs")
+    cp.add_argument("--out", type=_path, help="folder for differences.csv and the overlay PNGs")
     cp.add_argument("--no-plots", action="store_true", help="write only the table")
     cp.set_defaults(func=cmd_compare)
 
     ts = sub.add_parser("trade-study", help="the control laws compared: settling, pointing, firings, gas")
     ts.add_argument("--seeds", type=int, default=2, help="seeds 1..N of the plant's noise (default 2)")
-    ts.add_argument("--out", type=Path, required=True, help="output folder")
-    ts.add_argument("--fmu-dir", type=Path, default=None, help="build folder of our FMUs")
+    ts.add_argument("--out", type=_path, required=True, help="output folder")
+    ts.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs")
     ts.set_defaults(func=cmd_trade_study)
 
     he = sub.add_parser("host-env", help="diagnostic: the Python our FMUs' runtime uses in a non-Python host, "
@@ -939,11 +986,40 @@ def _parser() -> argparse.ArgumentParser:
     lc.add_argument("ssp", help="the .ssp file (e.g. from export-ssp)")
     lc.add_argument("--stop-time", type=float, default=None, help="stop time in s (default the SSP's stopTime)")
     lc.add_argument("--step", type=float, default=None, help="step in s (default the SSP's osp baseStepSize)")
-    lc.add_argument("--out", type=Path, default=None, help="output folder for results.csv (default "
+    lc.add_argument("--out", type=_path, default=None, help="output folder for results.csv (default "
                     "out/libcosim-<ssp name>)")
     lc.add_argument("--all", action="store_true", help="every variable, not only the outputs")
     lc.set_defaults(func=cmd_cosim_libcosim)
     return p
+
+
+def _path(text: str) -> Path:
+    """A path argument: an empty one (an unset shell variable) is refused, not read as the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path (an unset shell variable?); name a file or folder")
+    return Path(text)
+
+
+#: the options that name a folder the command writes into or builds in
+_FOLDER_OPTIONS = (("out", "--out"), ("fmu_dir", "--fmu-dir"), ("baselines", "--baselines"))
+
+
+def _check_folders(args) -> None:
+    """A folder option, or ``$AIRBEARING_BUILD_DIR``, that names a file (or lies under one) is refused before
+    any work, naming the option (the file system's own "File exists" names neither)."""
+    given = [(opt, getattr(args, attr)) for attr, opt in _FOLDER_OPTIONS if getattr(args, attr, None) is not None]
+    env = os.environ.get("AIRBEARING_BUILD_DIR")
+    builds_default = ((hasattr(args, "fmu_dir") and args.fmu_dir is None)
+                      or (args.command == "build" and args.out is None))
+    if env and builds_default:
+        given.append(("$AIRBEARING_BUILD_DIR", Path(env)))
+    for opt, path in given:
+        path = Path(path)
+        if path.exists() and not path.is_dir():
+            raise InputError(f"{opt} {path} is a file; {opt} names a folder")
+        parent = next((p for p in path.absolute().parents if p.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise InputError(f"{opt} {path}: cannot make the folder: {parent} is a file; name a folder")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -951,6 +1027,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
+        _check_folders(args)
         return args.func(args)
     except AirbearingError as exc:  # the project's errors, each a message a person can act on
         if args.debug:
@@ -982,6 +1059,9 @@ def run() -> None:
     try:
         sys.stdout.flush()
         sys.stderr.flush()
+        from .archives import remove_all_folders
+
+        remove_all_folders()  # what atexit would do: the extracted FMUs and SSPs (os._exit skips atexit)
     finally:
         logging.shutdown()
         os._exit(code)

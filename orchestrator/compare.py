@@ -63,7 +63,32 @@ def load_run(path: Path | str, label: Optional[str] = None) -> Run:
         raise CompareError(f"{csv} is not a results CSV (time first, component.variable headers): {exc}") from None
     if "time" not in columns or len(columns["time"]) == 0:
         raise CompareError(f"{csv} has no time column or no rows")
+    t = np.asarray(columns["time"], dtype=float)
+    bad = np.flatnonzero(~np.isfinite(t))
+    if len(bad):
+        raise CompareError(f"{csv}: time is {t[bad[0]]!r} in data row {bad[0] + 1}; every row needs a finite time")
+    back = np.flatnonzero(np.diff(t) <= 0.0)
+    if len(back):
+        k = int(back[0]) + 1
+        raise CompareError(f"{csv}: time does not increase at data row {k + 1} (t = {t[k]:.9g} s after "
+                           f"{t[k - 1]:.9g} s); a run's rows come in time order")
     return Run(label or (path.name if path.is_dir() else path.stem), csv, columns)
+
+
+def overlap(reference: Run, run: Run) -> tuple[float, float]:
+    """The interval both runs cover (s); CompareError if they share fewer than two of the reference's rows."""
+    t0, t1 = max(reference.time[0], run.time[0]), min(reference.time[-1], run.time[-1])
+    shared = int(np.count_nonzero((reference.time >= t0 - 1e-9) & (reference.time <= t1 + 1e-9)))
+    if shared < 2:
+        raise CompareError(f"{run.label} ({_span(run)}) and the reference {reference.label} ({_span(reference)}) "
+                           f"share {'no' if shared == 0 else 'one'} time of the reference's rows: nothing to compare "
+                           "over time; compare runs of the same interval")
+    return float(t0), float(t1)
+
+
+def _span(run: Run) -> str:
+    t = run.time
+    return f"one row, t = {t[0]:g} s" if len(t) == 1 else f"t = {t[0]:g} .. {t[-1]:g} s, {len(t)} rows"
 
 
 @dataclass
@@ -121,6 +146,8 @@ def compare_runs(runs: Sequence[Run], signals: Optional[Sequence[str]] = None) -
         names = sorted(shared)
     if not names:
         raise CompareError("the runs share no signal")
+    for run in runs[1:]:
+        overlap(ref, run)
     out = []
     for name in names:
         a = np.asarray(ref.columns[name], dtype=float)

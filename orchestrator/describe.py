@@ -41,7 +41,14 @@ def scenario_report(scenario: Scenario, resolved: ResolvedSystem) -> dict:
     resolved : ResolvedSystem
         From :func:`orchestrator.experiment.resolve_system`.
     """
+    from .experiment import scenario_outputs
+    from .ordering import check_order
+
     system, options = resolved.system, resolved.options
+    # what the run would refuse before its first step, refused here too (OrderError, UnknownVariableError)
+    if options.order:
+        check_order(system, options.order)
+    system.expand_outputs(scenario_outputs(scenario))
     components = {}
     for name, comp in system.components.items():
         info = system.info(name)

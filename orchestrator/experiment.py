@@ -21,7 +21,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence, Union
 
-from .errors import CosimError
+from .errors import CosimError, suggest
 from .master import SimulationOptions, SimulationResult, System, simulate
 from .reference_loop import REFERENCE_COMPONENTS, REFERENCE_CONNECTIONS, REFERENCE_ORDER
 from .scenario import Scenario, ScenarioError, read_toml
@@ -84,6 +84,10 @@ def reference_system(fmu_dir: Optional[Path] = None) -> System:
 def _read_mapping(path: Path) -> dict[str, str]:
     """A name-mapping file: ``[variables]`` interface name -> the replacement's name."""
     data = read_toml(path, "name-mapping file")
+    unknown = sorted(set(data) - {"variables"})
+    if unknown:
+        raise ScenarioError(f"name-mapping file {path}: unknown key or table {', '.join(unknown)}; it holds one "
+                            "[variables] table of interface_name = \"their_name\"")
     variables = data.get("variables")
     if not isinstance(variables, dict) or not all(isinstance(v, str) for v in variables.values()):
         raise ScenarioError(f"name-mapping file {path} needs a [variables] table of "
@@ -91,8 +95,17 @@ def _read_mapping(path: Path) -> dict[str, str]:
     return variables
 
 
+def scenario_outputs(scenario: Scenario) -> Optional[list[str]]:
+    """The recorded outputs of a scenario under its name mappings (None: every output, ``"*"``)."""
+    mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+    outputs = [_map_name(o, mappings) if not o.endswith(".*") and o != "*" else o for o in scenario.outputs]
+    return None if outputs == ["*"] else outputs
+
+
 def _map_name(name: str, mappings: dict[str, dict[str, str]]) -> str:
-    comp, _, var = name.partition(".")
+    comp, dot, var = name.partition(".")
+    if not dot:
+        return name  # not component.variable: left as written, for the error that names it
     return f"{comp}.{mappings.get(comp, {}).get(var, var)}"
 
 
@@ -171,10 +184,19 @@ def resolve_system(scenario: Scenario, fmu_dir: Optional[Path] = None) -> Resolv
             for var, value in comp.parameters.items():
                 system.set_parameter(f"{name}.{var}", value)
                 origins[f"{name}.{var}"] = base_origin
-    unknown = set(scenario.replace) - set(base.components)
-    if unknown:
-        raise ScenarioError(f"replace names component(s) {', '.join(sorted(unknown))} that the system does not "
-                            f"have; it has {', '.join(base.components)}")
+    for what, names in (("replace", scenario.replace), ("mapping", scenario.mapping)):
+        unknown = set(names) - set(base.components)
+        if unknown:
+            raise ScenarioError(f"{what} names component(s) {', '.join(sorted(unknown))} that the system does not "
+                                f"have; it has {', '.join(base.components)}")
+    for name, table in mappings.items():
+        interface = base.info(name).variables
+        wrong = [k for k in table if k not in interface]
+        if wrong:
+            raise ScenarioError(f"name-mapping file {scenario.mapping[name]} maps {', '.join(wrong)}, which "
+                                f"component {name!r}'s interface does not have{suggest(wrong[0], interface)}; "
+                                "the keys are the interface's names (docs/interface.md), the values the "
+                                "replacement's")
     for conn in base.connections:
         system.connect(_map_name(conn.start, mappings), _map_name(conn.end, mappings), convert=conn.convert,
                        feedback=conn.feedback)
@@ -425,11 +447,10 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     if step_timeout is not None:
         options = _replace(options, step_timeout=float(step_timeout))
     mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
-    outputs = [_map_name(o, mappings) if not o.endswith(".*") and o != "*" else o for o in scenario.outputs]
-    outputs = None if outputs == ["*"] else outputs
+    outputs = scenario_outputs(scenario)
     csv_path = out_dir / result_file_name(results_format)
     for other in RESULT_FORMATS:  # the folder holds one run: no results file of an earlier run beside ours
-        if other != results_format and (out_dir / result_file_name(other)).is_file():
+        if (out_dir / result_file_name(other)).is_file():  # (ours too: a run that fails early writes none)
             (out_dir / result_file_name(other)).unlink()
     loop = is_reference_loop(system)
     from fmus.controller.law import (DEFAULT_J_MAX, DEFAULT_K_D, DEFAULT_K_DB, DEFAULT_K_P, DEFAULT_T_Q,

@@ -138,6 +138,17 @@ def load_fmu_info(path: PathLike, component: str = "?") -> FmuInfo:
         root = parse_xml(xml, f"the model description of {path}")  # refuses DTDs and entities
     except ArchiveError as exc:
         raise FmuLoadError(f"component {component!r}: {exc}", component=component) from None
+    # what fmpy reads in ways that fail with its internals' messages: said here in the file's terms
+    if root.tag != "fmiModelDescription":
+        raise FmuLoadError(f"component {component!r}: the model description of {path} has the root element "
+                           f"<{root.tag}>, not <fmiModelDescription>: not an FMU's", component=component)
+    version = root.get("fmiVersion")
+    if version is None:
+        raise FmuLoadError(f"component {component!r}: the model description of {path} has no fmiVersion",
+                           component=component)
+    if not version.startswith("2."):
+        raise FmuLoadError(f"component {component!r}: {path} is an FMI {version} FMU; this master runs FMI 2.0 "
+                           "co-simulation FMUs", component=component)
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions for a bad model description

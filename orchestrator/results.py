@@ -257,13 +257,18 @@ def read_csv(path: Union[str, Path]) -> dict[str, np.ndarray]:
         header = f.readline().strip().split(",")
         body = f.read()
     if '"' not in body:
-        rows = [line.strip().split(",") for line in body.splitlines() if line.strip()]
+        numbered = [(n, line.strip().split(",")) for n, line in enumerate(body.splitlines(), start=2) if line.strip()]
+        _check_row_lengths(path, header, numbered)
+        rows = [r for _, r in numbered]
         data = np.array(rows, dtype=float).reshape(len(rows), len(header))
         return {name: data[:, j] for j, name in enumerate(header)}
     import csv
     import io
 
-    rows = [r for r in csv.reader(io.StringIO(body)) if r]
+    reader = csv.reader(io.StringIO(body))
+    numbered = [(reader.line_num + 1, r) for r in reader if r]
+    _check_row_lengths(path, header, numbered)
+    rows = [r for _, r in numbered]
     out = {}
     for j, name in enumerate(header):
         col = [r[j] for r in rows]
@@ -272,6 +277,15 @@ def read_csv(path: Union[str, Path]) -> dict[str, np.ndarray]:
         except ValueError:  # a String column
             out[name] = np.array(col, dtype=object)
     return out
+
+
+def _check_row_lengths(path: Path, header: list, numbered: list) -> None:
+    """Every row as long as the header (ResultsFileError naming the first line that is not)."""
+    for line, row in numbered:
+        if len(row) != len(header):
+            raise ResultsFileError(f"{path} line {line} has {len(row)} values, its header {len(header)} columns"
+                                   + (" (the last row, cut short: was the run stopped while writing?)"
+                                      if line == numbered[-1][0] else "") + "; remove or complete that line")
 
 
 def read_parquet(path: Union[str, Path]) -> dict[str, np.ndarray]:

@@ -264,9 +264,16 @@ def _check_types(data: dict, path: Path) -> dict:
                 raise ScenarioError(f"{where}: {key} must be a table ([{key}] or {key} = {{ ... }}), "
                                     f"not {type(value).__name__}")
             if key == "parameters":  # [parameters.plant] J_xx = 1, or plant.J_xx = 1: "plant.J_xx"
-                value = {(f"{name}.{sub}" if isinstance(item, dict) else name): v
-                         for name, item in value.items()
-                         for sub, v in (item.items() if isinstance(item, dict) else [(None, item)])}
+                flat: dict = {}
+                for name, item in value.items():
+                    for sub, v in (item.items() if isinstance(item, dict) else [(None, item)]):
+                        full = f"{name}.{sub}" if isinstance(item, dict) else name
+                        if full in flat and flat[full] != v:
+                            raise ScenarioError(f"{where}: parameters set {full} twice, to {flat[full]!r} and "
+                                                f"{v!r} (as \"{full}\" and in [parameters.{full.split('.')[0]}]); "
+                                                "keep one")
+                        flat[full] = v
+                value = flat
             for name, item in value.items():
                 if isinstance(item, (dict, list)):
                     raise ScenarioError(f"{where}: {key}.{name} = {item!r} must be a number or a string")
@@ -287,6 +294,9 @@ def read_toml(path: Path, what: str) -> dict:
         raise ScenarioError(f"{what} {path} is a folder, not a file") from None
     except UnicodeDecodeError:
         zipped = path.read_bytes()[:4] == b"PK\x03\x04"
+        if zipped and path.suffix.lower() == ".fmu":
+            raise ScenarioError(f"{what} {path} is an FMU, not a {what}: to run it in the system, name it with "
+                                "--replace COMPONENT=FMU (or a scenario's [replace] table)") from None
         kind = ("a zip archive (an SSP or FMU needs its own suffix, .ssp or .fmu)" if zipped else
                 "not UTF-8 text")
         raise ScenarioError(f"{what} {path} is {kind}: a scenario is a TOML text file") from None

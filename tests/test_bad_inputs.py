@@ -15,6 +15,7 @@ import os
 import re
 import zipfile
 from pathlib import Path
+from typing import Optional
 
 import pytest
 
@@ -76,6 +77,32 @@ def _unclosed_parquet(folder: Path) -> Path:
     data = path.read_bytes()
     path.write_bytes(data[:-12])  # the footer's length and magic gone, as after SIGKILL
     return path
+
+
+def _ssd(elements: str = "", connections: str = "", experiment: str = "") -> dict:
+    """An SSP's members: a SystemStructure.ssd holding these elements, connections and default experiment."""
+    return {"SystemStructure.ssd":
+            '<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+            f'version="1.0" name="s"><ssd:System name="s"><ssd:Elements>{elements}</ssd:Elements>'
+            f'<ssd:Connections>{connections}</ssd:Connections></ssd:System>{experiment}'
+            '</ssd:SystemStructureDescription>'}
+
+
+def _loop_results(folder: Path, rows: str = "0.0,{v}\n0.05,{v}\n", value: str = "0.1",
+                  summary: Optional[str] = None) -> Path:
+    """A results folder with the columns the analysis needs, every value ``value``; ``summary.json`` as given."""
+    from orchestrator.analysis import REQUIRED_COLUMNS
+
+    values = ",".join([value] * len(REQUIRED_COLUMNS))
+    _write(folder / "results.csv", "time," + ",".join(REQUIRED_COLUMNS) + "\n" + rows.format(v=values))
+    if summary is not None:
+        _write(folder / "summary.json", summary)
+    return folder
+
+
+def _two_runs(t: Path, b_rows: str) -> None:
+    _write(t / "a" / "results.csv", "time,x.y\n0.0,1.0\n0.05,2.0\n0.1,3.0\n")
+    _write(t / "b" / "results.csv", "time,x.y\n" + b_rows)
 
 
 # (id, argv with {tmp} and {fmus} placeholders, setup(tmp) or None, exit status, regex of the message)
@@ -313,6 +340,102 @@ CASES = [
     ("analyse-missing", ["analyse", "{tmp}/nothing"], None, 1, r"nothing"),
     ("analyse-garbage-parquet", ["analyse", "{tmp}/r.parquet", "--no-probe", "--out", "{tmp}/o"],
      lambda t: _write(t / "r.parquet", "PAR1garbage"), 1, r"r.parquet cannot be read as Parquet"),
+    ("analyse-header-only", ["analyse", "{tmp}/r", "--no-probe", "--no-reference", "--out", "{tmp}/o"],
+     lambda t: _loop_results(t / "r", rows=""), 1, r"results.csv has its header but no rows"),
+    ("analyse-bad-summary", ["analyse", "{tmp}/r", "--no-reference", "--out", "{tmp}/o"],
+     lambda t: _loop_results(t / "r", summary='{"scenario": "x\u0001'), 1, r"summary.json is not valid JSON"),
+    ("analyse-summary-a-list", ["analyse", "{tmp}/r", "--no-reference", "--out", "{tmp}/o"],
+     lambda t: _loop_results(t / "r", summary="[1, 2]"), 1, r"summary.json is not a run's summary \(a JSON list"),
+    ("analyse-all-nan", ["analyse", "{tmp}/r", "--no-probe", "--no-reference", "--out", "{tmp}/o"],
+     lambda t: _loop_results(t / "r", value="nan"), 1, r"columns plant.phi, .* hold no finite number"),
+    ("analyse-a-binary-file", ["analyse", "{tmp}/x.fmu", "--no-probe", "--out", "{tmp}/o"],
+     lambda t: (t / "x.fmu").write_bytes(b"PK\x03\x04\x8f\xff\x00"), 1, r"is not a results CSV \(not UTF-8 text\)"),
+    ("analyse-ssp-missing", ["analyse", "{tmp}/r", "--ssp", "{tmp}/none.ssp", "--out", "{tmp}/o"],
+     lambda t: _loop_results(t / "r"), 1, r"--ssp: SSP file .*none.ssp does not exist"),
+    ("analyse-algorithm-contradicts-the-record", ["analyse", "{tmp}/r", "--algorithm", "jacobi", "--no-reference",
+                                                  "--out", "{tmp}/o"],
+     lambda t: _loop_results(t / "r", summary='{"algorithm": "gauss-seidel"}'), 1,
+     r"recorded with the gauss-seidel algorithm .*'jacobi' contradicts it"),
+    # -- what the sweep of session 9 found -----------------------------------------------------------------
+    ("simulate-ssp-stop-not-a-number", ["simulate", "{tmp}/x.ssp", "--out", "{tmp}/o"],
+     lambda t: _zip(t / "x.ssp", _ssd(experiment='<ssd:DefaultExperiment startTime="0" stopTime="abc"/>')), 1,
+     r"x.ssp: SystemStructure.ssd: DefaultExperiment stopTime = 'abc' is not a number of seconds"),
+    ("simulate-ssp-stop-before-start", ["simulate", "{tmp}/x.ssp", "--out", "{tmp}/o"],
+     lambda t: _zip(t / "x.ssp", _ssd(experiment='<ssd:DefaultExperiment startTime="0" stopTime="-1"/>')), 1,
+     r"x.ssp: its DefaultExperiment: stop_time -1.0 must be after start_time 0.0; correct it"),
+    ("simulate-ssp-connection-without-connector", ["simulate", "{tmp}/x.ssp", "--out", "{tmp}/o"],
+     lambda t: _zip(t / "x.ssp", _ssd(connections='<ssd:Connection startElement="a" endElement="b" '
+                                      'endConnector="u"/>')), 1, r"an ssd:Connection \(.*\) has no startConnector"),
+    ("simulate-ssp-source-not-in-archive", ["simulate", "{tmp}/x.ssp", "--out", "{tmp}/o"],
+     lambda t: _zip(t / "x.ssp", _ssd(elements='<ssd:Component name="d" source="resources/X.fmu"/>')), 1,
+     r"component 'd' has source 'resources/X.fmu', which is not in the archive"),
+    ("set-name-without-component", ["simulate", "--set", "psi0=1"], None, 2,
+     r"--set psi0=1: the name must be component.variable \(e.g. plant.psi0\)"),
+    ("out-empty", ["simulate", "--out", ""], None, 2, r"argument --out: an empty path"),
+    ("out-fmu-dir-is-a-file", ["simulate", "--fmu-dir", "{tmp}/f"], lambda t: _write(t / "f", "x"), 1,
+     r"--fmu-dir .*f is a file; --fmu-dir names a folder"),
+    ("scenario-parameter-twice", ["simulate", "{tmp}/s.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "s.toml", 'stop_time = 1\n[parameters]\n"plant.J_zz" = 2.0\n[parameters.plant]\nJ_zz = 3.0\n'),
+     1, r"parameters set plant.J_zz twice, to 2.0 and 3.0"),
+    ("scenario-show-order-unknown", ["scenario", "show", "{tmp}/s.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "s.toml", 'stop_time = 1\norder = ["estimator", "controller", "plnt"]\n'), 1,
+     r"execution order names 'plnt', which is not a component"),
+    ("scenario-show-output-unknown", ["scenario", "show", "{tmp}/s.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "s.toml", 'stop_time = 1\noutputs = ["plant.nosuch"]\n'), 1, r"has no variable 'nosuch'"),
+    ("simulate-mapping-unknown-component", ["simulate", "--mapping", "plnt={tmp}/m.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "m.toml", '[variables]\nmeas_phi = "meas_phi"\n'), 1,
+     r"mapping names component\(s\) plnt that the system does not have"),
+    ("simulate-mapping-unknown-name", ["simulate", "--mapping", "plant={tmp}/m.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "m.toml", '[variables]\nmeas_phii = "meas_phi"\n'), 1,
+     r"maps meas_phii, which component 'plant''s interface does not have; did you mean meas_phi"),
+    ("simulate-mapping-unknown-table", ["simulate", "--mapping", "plant={tmp}/m.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "m.toml", '[variables]\nmeas_phi = "meas_phi"\n[extra]\nfoo = 1\n'), 1,
+     r"m.toml: unknown key or table extra"),
+    ("campaign-vary-unknown-function", ["campaign", "--runs", "2", "--vary", "controller.k_db=gauss(0,1)",
+                                        "--fmu-dir", "{fmus}", "--out", "{tmp}/c"], None, 1,
+     r"unknown function gauss; use uniform\(a,b\), normal\(m,s\) or linspace\(a,b,n\)"),
+    ("campaign-vary-empty-value", ["campaign", "--runs", "2", "--vary", "controller.k_db=1,,2",
+                                   "--fmu-dir", "{fmus}", "--out", "{tmp}/c"], None, 1, r"an empty value in the list"),
+    ("campaign-vary-bad-unit", ["campaign", "--runs", "2", "--vary", "controller.k_db=1deg,2furlongs",
+                                "--fmu-dir", "{fmus}", "--out", "{tmp}/c"], None, 1,
+     r"--vary controller.k_db: the value '2furlongs' does not fit"),
+    ("campaign-trajectories-onto-a-file", ["campaign", "--runs", "2", "--vary", "seed", "--stop-time", "0.5",
+                                           "--keep-trajectories", "{tmp}/f", "--fmu-dir", "{fmus}", "--out",
+                                           "{tmp}/c"], lambda t: _write(t / "f", "x"), 1,
+     r"--keep-trajectories .*f is a file"),
+    ("campaign-resume-damaged-journal", ["campaign", "--runs", "2", "--vary", "seed", "--stop-time", "0.5", "--resume",
+                                         "--fmu-dir", "{fmus}", "--out", "{tmp}/c"],
+     lambda t: _write(t / "c" / "runs.journal.jsonl", "garbage\n"), 1,
+     r"runs.journal.jsonl cannot be resumed: its first line is not a campaign journal's header"),
+    ("libcosim-stop-nan", ["cosim-libcosim", "{tmp}/x.ssp", "--stop-time", "nan", "--out", "{tmp}/o"],
+     lambda t: _zip(t / "x.ssp", _ssd()), 1, r"stop time nan s must be a finite number of seconds > 0"),
+    ("libcosim-step-zero", ["cosim-libcosim", "{tmp}/x.ssp", "--stop-time", "1", "--step", "0", "--out", "{tmp}/o"],
+     lambda t: _zip(t / "x.ssp", _ssd()), 1, r"step 0.0 s must be a finite number of seconds from 1 ns"),
+    ("host-env-not-zip", ["host-env", "{tmp}/x.fmu"], lambda t: _write(t / "x.fmu", "x"), 1,
+     r"x.fmu is not an FMU \(not a readable zip archive"),
+    ("host-env-another-tools-fmu", ["host-env", "{tmp}/x.fmu"],
+     lambda t: _zip(t / "x.fmu", {"modelDescription.xml": "<fmiModelDescription/>"}), 1,
+     r"has no resources/airbearing_runtime.cfg: it was not built with this project's runtime"),
+    ("info-not-a-model-description", ["info", "{tmp}/x.fmu"],
+     lambda t: _zip(t / "x.fmu", {"modelDescription.xml": "<foo/>"}), 1, r"has the root element <foo>"),
+    ("compare-time-backwards", ["compare", "{tmp}/a", "{tmp}/b"],
+     lambda t: _two_runs(t, "0.0,1.0\n0.1,2.0\n0.05,3.0\n"), 1,
+     r"time does not increase at data row 3 \(t = 0.05 s after 0.1 s\)"),
+    ("compare-no-overlap", ["compare", "{tmp}/a", "{tmp}/b"],
+     lambda t: _two_runs(t, "10.0,1.0\n10.05,2.0\n"), 1, r"share no time of the reference's rows"),
+    ("compare-row-cut-short", ["compare", "{tmp}/a", "{tmp}/b"],
+     lambda t: _two_runs(t, "0.0,1.0\n0.05\n"), 1, r"results.csv line 3 has 1 values, its header 2 columns"),
+    ("compare-empty-signal", ["compare", "{tmp}/a", "{tmp}/a", "--signal", ""],
+     lambda t: _two_runs(t, "0.0,1.0\n"), 2, r"--signal: an empty name"),
+    ("export-ssp-over-a-results-file", ["export-ssp", "{tmp}/r.csv", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "r.csv", "time,x.y\n0.0,1.0\n"), 1, r"r.csv exists and is not an SSP file \(.csv\)"),
+    ("export-ssp-order-unknown", ["export-ssp", "{tmp}/x.ssp", "--order", "a,b,c", "--fmu-dir", "{fmus}"], None, 1,
+     r"execution order names 'a', which is not a component"),
+    ("export-ssp-nan-parameter", ["export-ssp", "{tmp}/x.ssp", "--set", "controller.k_db=nan", "--fmu-dir", "{fmus}"],
+     None, 1, r"controller.k_db = nan cannot be written into an SSP file"),
+    ("export-ssp-an-fmu-as-scenario", ["export-ssp", "{tmp}/x.ssp", "{tmp}/y.fmu", "--fmu-dir", "{fmus}"],
+     lambda t: _zip(t / "y.fmu", {"modelDescription.xml": "<a/>"}), 1,
+     r"y.fmu is an FMU, not a scenario file: to run it in the system, name it with --replace"),
 ]
 
 
@@ -340,9 +463,12 @@ def test_bad_input_is_one_line_and_an_exit_status(case, tmp_path, fmu_dir, built
     assert code == status, f"{name}: exit {code}, expected {status}; stderr: {err}"
     assert "Traceback" not in err + out, f"{name}: a traceback reached the user:\n{err}"
     lines = [line for line in err.splitlines() if line.strip()]
-    if status == 1 and not name.startswith("regress-missing-baseline"):
+    # a regression case that cannot compare is a FAIL of its own in the report, the other cases still run
+    if status == 1 and not name.startswith(("regress-missing-baseline", "regress-corrupt-baseline",
+                                            "regress-wrong-shape-baseline")):
         errors = [line for line in lines if line.startswith("airbearing: error: ")]
-        tail = [line for line in lines if not line.startswith("airbearing: the rows done so far")]
+        tail = [line for line in lines if not line.startswith(("airbearing: the rows done so far",
+                                                               "airbearing: no row was computed"))]
         # progress lines may come before the error; a failed run adds where its rows are
         assert len(errors) == 1 and tail[-1] == errors[0], f"{name}: {err!r}"
     assert re.search(message, err + out), f"{name}: {err + out!r} does not match {message!r}"

@@ -63,6 +63,17 @@ def test_another_seed_gives_other_noise(run, tmp_path):
     assert not np.array_equal(a, b)
 
 
+def test_a_seed_that_no_parameter_takes_is_said_to_be_unused(run, tmp_path):
+    """--set plant.seed=5 on the chapter-6 scenario (seed 1): the run uses 5, and its first line says
+    the scenario's seed went nowhere instead of "seed 1"."""
+    code, out, err = run("simulate", "--stop-time", "1", "--set", "plant.seed=5", "--out", str(tmp_path / "a"),
+                         "--no-plots")
+    assert code == 0, err
+    assert out.splitlines()[0].endswith("seed 1 unused (plant.seed = 5 given its own value)"), out
+    assert run("simulate", "--stop-time", "1", "--seed", "5", "--out", str(tmp_path / "b"), "--no-plots")[0] == 0
+    assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+
+
 def test_export_ssp_reads_back_and_runs_to_the_same_results(run, tmp_path):
     ssp = tmp_path / "loop.ssp"
     code, out, err = run("export-ssp", str(ssp))

@@ -447,6 +447,11 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
         results = read_results_csv(csv_path)
         require_columns(results, REQUIRED_COLUMNS, path=csv_path, purpose="the phase plane and the limit cycle")
         summary = _summary_for(csv_path)
+        recorded_algorithm = (summary or {}).get("algorithm")
+        if algorithm is not None and recorded_algorithm is not None and algorithm != recorded_algorithm:
+            raise AnalysisInputError(f"the run was recorded with the {recorded_algorithm} algorithm "
+                                     f"({csv_path.parent / 'summary.json'}); algorithm {algorithm!r} contradicts it "
+                                     "(it is for runs whose records do not say, e.g. libcosim's CSV)")
         params = loop_parameters_from_summary(summary, params)
         source = {"kind": "results", "path": str(csv_path), "summary_json": summary is not None}
         run_name = str((summary or {}).get("scenario") or (csv_path.parent.name if csv_path.stem == "results"
@@ -468,6 +473,7 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
                                              "notes")})
     if ctrl is None:
         reason = ("no run given" if results_dir is None else
+                  "probing was turned off (--no-probe)" if not probe else
                   "the run's records name no controller FMU (no summary.json with components, no --ssp)"
                   if comp is None else "; ".join(g["why"] for g in comp["not_analysed"] if g["component"] == "controller"))
         report["controller"] = {"source": "not probed", "reason": reason,

@@ -209,21 +209,27 @@ def read_results_csv(path: Path | str) -> dict[str, np.ndarray]:
         if not columns or next(iter(columns)) != "time":
             raise AnalysisInputError(f"{path}: the first column must be 'time', got {list(columns)[:1]}")
         return {name: (v if v.dtype != object else np.full(len(v), np.nan)) for name, v in columns.items()}
-    with path.open(newline="") as handle:
-        reader = csv.reader(handle)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise AnalysisInputError(f"{path} is empty") from None
-        rows = [row for row in reader if row]
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            reader = csv.reader(handle)
+            try:
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise AnalysisInputError(f"{path} is empty") from None
+            rows = [row for row in reader if row]
+    except UnicodeDecodeError:
+        raise AnalysisInputError(f"{path} is not a results CSV (not UTF-8 text); give a results folder, its "
+                                 "results.csv, or a scenario .toml") from None
     if not header or header[0] != "time":
         raise AnalysisInputError(f"{path}: the first column must be 'time', got {header[:1]}")
+    if not rows:
+        raise AnalysisInputError(f"{path} has its header but no rows (the run wrote none); run it again")
     data = np.full((len(rows), len(header)), np.nan)
     for i, row in enumerate(rows):
         for j, cell in enumerate(row[: len(header)]):
             try:
                 data[i, j] = float(cell)
-            except ValueError:
+            except ValueError:  # a String output's column, or no value: NaN (require_columns checks those used)
                 pass
     return {name: data[:, j] for j, name in enumerate(header)}
 
@@ -234,6 +240,11 @@ def require_columns(results: Mapping[str, np.ndarray], names: Sequence[str], *,
     missing = [n for n in names if n not in results]
     if missing:
         raise MissingColumnsError(missing, path=path, purpose=purpose)
+    empty = [n for n in names if not np.isfinite(np.asarray(results[n], dtype=float)).any()]
+    if empty:
+        raise AnalysisInputError(f"{path}: column{'s' if len(empty) > 1 else ''} {', '.join(empty)} "
+                                 f"hold{'' if len(empty) > 1 else 's'} no finite number"
+                                 + (f", which {purpose} cannot do without" if purpose else ""))
 
 
 def read_summary(folder: Path | str) -> Optional[dict]:
@@ -241,9 +252,16 @@ def read_summary(folder: Path | str) -> Optional[dict]:
     path = Path(folder) / "summary.json"
     if not path.is_file():
         return None
-    with path.open() as handle:
-        data = json.load(handle)
-    return data if isinstance(data, dict) else None
+    try:
+        with path.open(encoding="utf-8") as handle:
+            data = json.load(handle)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise AnalysisInputError(f"{path} is not valid JSON ({exc}); delete it to analyse the results alone, "
+                                 "or run the scenario again") from None
+    if not isinstance(data, dict):
+        raise AnalysisInputError(f"{path} is not a run's summary (a JSON {type(data).__name__}, not an object); "
+                                 "delete it to analyse the results alone")
+    return data
 
 
 def _lookup(summary: Mapping[str, Any], component: str, name: str) -> Optional[float]:

@@ -535,6 +535,7 @@ class TableSlave(Slave):
         super().__init__(comp, comp.info)
         self._time = comp.time.tolist()
         self._k = -1
+        self._cap = _time_tolerance_cap(comp.time)
         self._rows = None
 
     def load(self) -> None:
@@ -571,7 +572,7 @@ class TableSlave(Slave):
     def _show(self, t: float) -> None:
         """Show the latest sample at or before ``t`` (the next one is tried first)."""
         time = self._time
-        limit = t + 1e-9 * max(1.0, abs(t))
+        limit = t + min(1e-9 * max(1.0, abs(t)), self._cap)
         k = self._k + 1
         if not (0 < k < len(time) and time[k] <= limit and (k + 1 == len(time) or time[k + 1] > limit)):
             k = max(bisect.bisect_right(time, limit) - 1, 0)
@@ -589,6 +590,14 @@ class TableSlave(Slave):
 
     def close(self) -> None:
         pass
+
+
+def _time_tolerance_cap(time) -> float:
+    """The most a time may pass a sample's stamp by and still be taken as at it: a quarter of the shortest
+    step of the stamps. The rounding allowance ``1e-9 |t|`` alone would be a second at ``t = 1e9`` s (UNIX
+    time stamps), fifty samples of a 50-Hz recording."""
+    d = np.diff(np.asarray(time, dtype=float))
+    return 0.25 * float(d.min()) if d.size else math.inf
 
 
 def make_slave(comp: Component, info: FmuInfo, pool: Optional[InstancePool],

@@ -60,7 +60,8 @@ class Component:
 class SignalTable(Component):
     """Recorded signals as the Real outputs of a component without an FMU (:meth:`System.add_table`).
 
-    ``doStep(t)`` shows the latest sample at or before ``t`` (within ``1e-9 |t|``), held until
+    ``doStep(t)`` shows the latest sample at or before ``t`` (within ``1e-9 |t|``, at most a quarter of the
+    shortest step), held until
     the next step; before the first sample the first, after the last the last.
 
     Attributes

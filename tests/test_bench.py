@@ -987,3 +987,74 @@ def test_the_weighting_dead_zone_options_reach_the_estimator():
     assert (config.mag_dev_deadband, config.mag_dev_deadband_dip) == (0.06, 0.05)
     default = estimator_from_parameters({**parameter_starts(), **estimator_parameters(rec, BenchOptions(), al)})
     assert (default.filter.config.mag_dev_deadband, default.filter.config.mag_dev_deadband_dip) == (0.0, 0.0)
+
+
+@pytest.mark.integration
+def test_unix_time_stamps_replay_the_same_samples(tmp_path, fmu_dir, player_and_estimator):
+    """A logger's UNIX time (t = 1.7e9 s): each sample is replayed at its own stamp. The table took a
+    time within 1e-9 |t| (1.7 s at that time) of a stamp as at it, so row 0 showed sample 84 and the
+    still start was skipped (17 deg instead of 0.8, silently)."""
+    import dataclasses
+
+    from fmus.player.recording import write_recording_csv
+
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, seed=3)
+    plain = run_bench(write_recording_csv(tmp_path / "plain.csv", rec), tmp_path / "a", BenchOptions(),
+                      fmu_dir=fmu_dir, plots=False)
+    late = dataclasses.replace(rec, time=rec.time + 1.7e9)
+    epoch = run_bench(write_recording_csv(tmp_path / "epoch.csv", late), tmp_path / "b", BenchOptions(),
+                      fmu_dir=fmu_dir, plots=False)
+    a, b = (np.loadtxt(p / "results.csv", delimiter=",", skiprows=1) for p in (tmp_path / "a", tmp_path / "b"))
+    header = (tmp_path / "a" / "results.csv").read_text().splitlines()[0].split(",")
+    gyro = header.index("recording.gyro_x")
+    assert np.array_equal(a[:, gyro], b[:, gyro])  # the same sample on every row
+    ra, rb = plain.summary["accuracy"]["total_rmse_deg"], epoch.summary["accuracy"]["total_rmse_deg"]
+    assert abs(ra - rb) < 1e-3, (ra, rb)
+
+
+@pytest.mark.integration
+def test_unix_time_stamps_through_the_player_fmu(tmp_path, fmu_dir, player_and_estimator):
+    """The RecordingPlayer FMU at t = 2^30 s (stamps k/64 s from there, exact in binary, so uniform and
+    replayed by the FMU): the same samples, the same estimate as from t = 0."""
+    import dataclasses
+
+    from fmus.player.recording import write_recording_csv
+
+    rec = synthesize_recording(duration_s=6.0, sample_rate=64.0, still_s=3.0, seed=4)
+    rec = dataclasses.replace(rec, time=np.arange(len(rec.time)) / 64.0)
+    late = dataclasses.replace(rec, time=rec.time + 2.0 ** 30)
+    options = BenchOptions(source="fmu", gyro_timing="start")
+    runs = [run_bench(write_recording_csv(tmp_path / f"{name}.csv", r), tmp_path / name, options, fmu_dir=fmu_dir,
+                      plots=False) for name, r in (("plain", rec), ("late", late))]
+    assert not runs[1].summary["timing"].get("regridded")
+    a, b = (np.loadtxt(tmp_path / n / "results.csv", delimiter=",", skiprows=1) for n in ("plain", "late"))
+    assert np.array_equal(a[:, 1:], b[:, 1:])
+
+
+@pytest.mark.integration
+def test_what_the_reader_ignored_or_assumed_is_said(tmp_path, fmu_dir, player_and_estimator):
+    """A misspelt header key is warned of (it was ignored silently: 'gyro_timming: end' ran as start), the
+    units as read are in the summary, a recording where no sample counts says there are no error figures,
+    and a gyro that turns the other way than the other sensors is named as an axis problem, not a unit."""
+    import dataclasses
+
+    from fmus.player.recording import write_recording_csv
+
+    rec = synthesize_recording(duration_s=8.0, still_s=3.0, seed=5)
+    path = write_recording_csv(tmp_path / "r.csv", rec)
+    text = path.read_text()
+    path.write_text(text.replace("# gyro_unit: rad/s", "# gyro_unit: rad/s\n# gyro_timming: end"))
+    out = run_bench(path, tmp_path / "a", BenchOptions(), fmu_dir=fmu_dir, plots=False).summary
+    assert "header key 'gyro_timming' is not one the reader knows (did you mean gyro_timing?): ignored" in \
+        out["warnings"]
+    assert out["units"] == {"time_unit": "s", "gyro_unit": "rad/s", "acc_unit": "g", "mag_unit": "nT"}
+    still = write_recording_csv(tmp_path / "s.csv", dataclasses.replace(rec, movement=np.zeros(len(rec.time), bool)))
+    out = run_bench(still, tmp_path / "b", BenchOptions(), fmu_dir=fmu_dir, plots=False).summary
+    assert any(w.startswith("accuracy: no sample has both a reference attitude and movement = 1") for w in
+               out["warnings"])
+    from orchestrator.bench import gyro_scale_check
+
+    flipped = dataclasses.replace(rec, gyro=-rec.gyro)
+    check = gyro_scale_check(flipped)
+    assert check["scale"] < -0.25 and "the other way round" in check["warnings"][0]
+    assert "deg/s" not in check["warnings"][0]

@@ -75,6 +75,10 @@ class RecordingPlayer(ComponentSlave):
         except RecordingError as exc:
             raise ParameterError("path", self.path, f"a readable recording ({exc})") from None
         self._time = rec.time.tolist()
+        steps = np.diff(rec.time)
+        # a time within 1e-9 |t| of a stamp is at it, but never more than a quarter of a step past it: at
+        # UNIX time stamps (t = 1e9 s) 1e-9 |t| alone would be a second, fifty samples of a 50-Hz recording
+        self._tol_cap = 0.25 * float(steps.min()) if steps.size else math.inf
         mov = [1] * len(rec) if rec.movement is None else [int(v) for v in rec.movement]
         rows = []
         last = (0.0, 0.0, 0.0, 1.0)
@@ -104,7 +108,7 @@ class RecordingPlayer(ComponentSlave):
     def _show_at(self, current_time: float) -> None:
         """Show the latest sample at or before ``current_time`` (the next one is tried first)."""
         time = self._time
-        tol = 1e-9 * max(1.0, abs(current_time))
+        tol = min(1e-9 * max(1.0, abs(current_time)), self._tol_cap)
         limit = current_time + tol
         # the master steps on the recording's grid: the sample is usually the one after the last shown
         k = self._k + 1

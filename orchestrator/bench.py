@@ -63,7 +63,7 @@ __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "er
            "reference_field_report", "FIELD_NORM_TOLERANCE", "FIELD_DIP_TOLERANCE_DEG",
            "magnetic_north_check", "BenchError", "check_estimator_parameters", "sample_rate_check", "uniform_grid",
            "JITTER_TOLERANCE", "unaligned_start_report", "magnetometer_check", "MAG_NORM_RANGE_NT",
-           "MIN_SAMPLE_RATE_HZ", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
+           "MIN_SAMPLE_RATE_HZ", "MAX_SAMPLE_RATE_HZ", "plot_bench", "sample_counts", "adapted_sigmas", "DEFAULT_TIMES_S",
            "RECORDING_PRESETS", "BROAD_RATE_HZ"]
 
 BROAD_CITATION = ("D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD - A Benchmark for Robust Inertial Orientation "
@@ -373,7 +373,8 @@ def uniform_grid(rec: Recording, source: str = "table") -> tuple[Recording, dict
     h0 = timing["period_s"]
     odd = np.flatnonzero((d > 1.5 * h0) | (d < 0.5 * h0))
     k = np.arange(len(t), dtype=float)
-    slope, intercept = np.polyfit(k, t, 1)
+    slope, intercept = np.polyfit(k, t - t[0], 1)  # from the first stamp: UNIX time stamps would ill-condition it
+    intercept += t[0]
     jitter = float(np.max(np.abs(t - (intercept + slope * k))))
     if odd.size or not jitter <= JITTER_TOLERANCE * slope:
         if odd.size:
@@ -466,10 +467,13 @@ def reference_field_report(rec: Recording, al: Alignment) -> tuple[dict, list[st
 #: below this sample rate (Hz) the bench warns: an IMU records at 10 Hz or more, a slower clock is most likely
 #: a time column in milliseconds or microseconds read as seconds
 MIN_SAMPLE_RATE_HZ = 5.0
+#: above this the time stamps are refused (a clock in another unit than declared)
+MAX_SAMPLE_RATE_HZ = 100_000.0
 
 
 def sample_rate_check(rec: Recording) -> list[str]:
-    """A warning when the recording's sample rate is below :data:`MIN_SAMPLE_RATE_HZ`.
+    """A warning when the recording's sample rate is below :data:`MIN_SAMPLE_RATE_HZ`; above
+    :data:`MAX_SAMPLE_RATE_HZ` a :class:`BenchError` (no IMU records that fast: stamps in another unit).
 
     The estimator integrates the gyro over each step, so a clock read 1000 times too slow (a
     logger's milliseconds as seconds) turns every sample into a rotation 1000 times too large,
@@ -478,9 +482,14 @@ def sample_rate_check(rec: Recording) -> list[str]:
     """
     timing = rec.timing()
     rate = timing["sample_rate_hz"]
+    declared = (rec.meta or {}).get("time_unit")
+    if rate > MAX_SAMPLE_RATE_HZ:  # not an IMU's clock: refused before the alignment fails for want of 1 s of data
+        raise BenchError(f"{rec.source}: {rate:.3g} Hz, a sample every {timing['period_s']:.3g} s, where an IMU "
+                         "records at a few kHz at most: " + (
+                             f"its time_unit is {declared!r}; is that the clock's unit?" if declared else
+                             "time is read in seconds; declare the clock's unit ('# time_unit: ms', us, ns)"))
     if not rate < MIN_SAMPLE_RATE_HZ:
         return []
-    declared = (rec.meta or {}).get("time_unit")
     hint = (f" its time_unit is {declared!r};" if declared else
             " time is read in seconds: a time column in milliseconds or microseconds needs the header key "
             "'# time_unit: ms' (or us, ns) in a CSV recording;")
@@ -605,7 +614,16 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     if se > 0.2 * max(1.0, abs(scale)):
         return out
     out["scale"] = scale
-    if scale < 0.25:
+    if scale < -0.25:  # the other way round: not a unit, an axis
+        out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
+                               "much as the gyro says: the other way round, as with a gyro axis of the wrong sign, "
+                               "swapped axes (another handedness) or the sensors in other axes than the gyro; check "
+                               "the gyro columns' signs and order against the accelerometer's and magnetometer's")
+    elif abs(scale) < 0.005:
+        out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn while the gyro shows "
+                               f"almost no rotation ({scale:.3g} times as much): a frozen or constant gyro column, "
+                               "or the wrong columns; check the gyro data")
+    elif scale < 0.25:
         out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
                                "much as the gyro says (1 for a gyro in rad/s, 0.017 for one in deg/s read as rad/s): "
                                "if the gyro is in deg/s, declare '# gyro_unit: deg/s' in a CSV recording or convert it "
@@ -901,10 +919,12 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         (out_dir / name).unlink(missing_ok=True)
     start = time.perf_counter()
     rec, timing = uniform_grid(read_recording(recording), options.source)
+    rate_warnings = sample_rate_check(rec)  # (a clock far too fast is refused here, before the alignment)
     al, align_report = align_recording(rec, options)
     field_report, field_warnings = reference_field_report(rec, al) if al is not None else unaligned_start_report(rec)
     gyro_check = gyro_scale_check(rec)
-    field_warnings = (sample_rate_check(rec) + accelerometer_check(rec, al) + magnetometer_check(rec, al)
+    field_warnings = (list((rec.meta or {}).get("_header_warnings", [])) + rate_warnings
+                      + accelerometer_check(rec, al) + magnetometer_check(rec, al)
                       + gyro_check["warnings"] + field_warnings)
     params = estimator_parameters(rec, options, al)
     h = timing["period_s"]
@@ -942,6 +962,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "format": rec.meta.get("format", "airbearing CSV"),
         "samples": n,
         "timing": timing,
+        "units": dict((rec.meta or {}).get("_units", {})),
         "convention": {"frame": rec.frame, "quaternion": rec.quaternion,
                        "bench.q columns": "the estimate in the recording's convention, scalar first"},
         "estimator": {k: params[k] for k in ("variant", "measurement", "tuning", "q_noise", "mag_mode",
@@ -976,6 +997,9 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         summary["accuracy"] = error_rmse(q_rec, q_true, rec.movement)
         summary["accuracy"]["over"] = "movement samples" if rec.movement is not None else "all samples"
         summary["accuracy"]["heading_offset_removed"] = False
+        if not summary["accuracy"].get("samples"):
+            summary["warnings"].append("accuracy: no sample has both a reference attitude and movement = 1, so "
+                                       "there are no error figures; check the movement column and q_ref")
         summary["magnetic_north_check"] = magnetic_north_check(rec)
     if "BROAD" in summary["format"]:
         summary["data_citation"] = BROAD_CITATION

@@ -47,6 +47,7 @@ which is BROAD's ``opt_quat`` convention (scalar first, IMU-to-ENU).
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,6 +69,11 @@ _S2 = 1.0 / math.sqrt(2.0)
 #: Hamilton quaternion (w, x, y, z) of the NED -> ENU change of coordinates
 Q_NED_TO_ENU = (0.0, _S2, _S2, 0.0)
 
+#: the header keys the reader uses (docs: orchestrator/recordings/README.md); a key near one of them is warned of
+HEADER_KEYS = ("frame", "quaternion", "time_unit", "gyro_unit", "acc_unit", "mag_unit", "mag_reference", "gyro_timing",
+               "source")
+#: how far from 1 the norm of a reference quaternion may be (rounding in the file), before it is refused
+QUATERNION_NORM_TOLERANCE = 0.01
 _TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "\u00b5s": 1e-6, "\u03bcs": 1e-6, "ns": 1e-9}
 _GYRO_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
 _ACC_UNITS = {"g": 1.0, "m/s^2": 1.0 / G0, "m/s2": 1.0 / G0, "mg": 1e-3}
@@ -260,8 +266,16 @@ def _header_lines(path: Path, meta: dict) -> tuple[dict, list[str], int]:
                 continue
             if s.startswith("#"):
                 key, sep, value = s[1:].partition(":")
+                key, value = key.strip(), value.strip()
                 if sep:
-                    meta[key.strip()] = value.strip()
+                    if key in meta and meta[key] != value and key in HEADER_KEYS:
+                        raise RecordingError(f"{path}: the header gives {key} twice, as {meta[key]!r} and {value!r}: "
+                                             "keep the one that is true")
+                    close = difflib.get_close_matches(key.lower(), HEADER_KEYS, n=1, cutoff=0.75)
+                    if key not in HEADER_KEYS and close and " " not in key:
+                        meta.setdefault("_header_warnings", []).append(
+                            f"header key {key!r} is not one the reader knows (did you mean {close[0]}?): ignored")
+                    meta[key] = value
                 continue
             columns = [_unquoted(c.strip()) for c in s.split(",")]
             if len(columns) == 1:
@@ -344,8 +358,14 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
         if unit not in table:
             raise RecordingError(f"{path}: {key} {unit!r} is not one of {', '.join(table)}")
         units[key] = table[unit]
+        meta.setdefault("_units", {})[key] = unit  # as read (declared or the default), for the run's summary
+    with open(path, encoding="utf-8-sig", newline="") as handle:
+        # the data lines: a line of spaces (a spreadsheet's last row) is as blank as an empty one
+        lines = [line for line in handle.read().splitlines()[skip:] if line.strip()]
+    if not lines:
+        raise RecordingError(f"{path}: no data rows after the header (the column names are there, no sample)")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=skip, comments="#", ndmin=2)
+        data = np.loadtxt(lines, delimiter=",", comments="#", ndmin=2)
     except ValueError as exc:
         raise RecordingError(f"{path}: {_first_bad_row(path, skip, columns) or exc}") from None
     if data.shape[1] != len(columns):
@@ -370,8 +390,17 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
         if "frame" not in meta or "quaternion" not in meta:
             raise RecordingError(f"{path}: a reference quaternion needs the header keys 'frame' (NED or ENU) and "
                                  "'quaternion' (body-to-reference or reference-to-body)")
+        q_raw = np.column_stack([col[c] for c in _QCOLS])
+        norms = np.linalg.norm(q_raw, axis=1)
+        off = np.flatnonzero(np.isfinite(norms) & ~(np.abs(norms - 1.0) <= QUATERNION_NORM_TOLERANCE))
+        if off.size:
+            j = int(off[0])
+            raise RecordingError(f"{path}: the reference quaternion of data row {j + 1} has norm {norms[j]:.6g} "
+                                 f"({off.size} of {len(norms)} rows are not unit quaternions within "
+                                 f"{QUATERNION_NORM_TOLERANCE:.0%}): check the columns q_ref_w .. q_ref_z (order, "
+                                 "scale); a row without a reference is nan")
         try:
-            q_ref = reference_to_ours_quaternion(np.column_stack([col[c] for c in _QCOLS]), frame, quaternion)
+            q_ref = reference_to_ours_quaternion(q_raw, frame, quaternion)
         except RecordingError as exc:
             raise RecordingError(f"{path}: {exc}") from None
     else:
@@ -388,7 +417,14 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
         if len(v) != 3:
             raise RecordingError(f"{path}: mag_reference must be three numbers 'x, y, z'")
         mag_ref = tuple(units["mag_unit"] * a for a in _ned_from(frame, v))
-    movement = col["movement"].astype(bool) if "movement" in columns else None
+    movement = None
+    if "movement" in columns:
+        m = col["movement"]
+        bad = np.flatnonzero(np.isfinite(m) & (m != 0.0) & (m != 1.0))
+        if bad.size:
+            raise RecordingError(f"{path}: movement is {m[bad[0]]:g} in data row {bad[0] + 1}: it is 1 for a sample "
+                                 "the error measures count, 0 (or nan) for one they leave out")
+        movement = m == 1.0
     return Recording(time=t, gyro=np.column_stack([col[f"gyro_{a}"] for a in "xyz"]) * units["gyro_unit"],
                      acc=np.column_stack([col[f"acc_{a}"] for a in "xyz"]) * units["acc_unit"],
                      mag=np.column_stack([col[f"mag_{a}"] for a in "xyz"]) * units["mag_unit"],
@@ -465,7 +501,9 @@ def read_broad_mat(path: Union[str, Path]) -> Recording:
                      acc=np.asarray(d["imu_acc"], dtype=float) / G0, mag=np.asarray(d["imu_mag"], dtype=float) * 1000.0,
                      q_ref=reference_to_ours_quaternion(q, "ENU", "body-to-reference"),
                      movement=np.asarray(d["movement"]).astype(bool), frame="ENU", quaternion="body-to-reference",
-                     meta={"format": "BROAD .mat", "sampling_rate": repr(fs), "info": str(d.get("info", ""))},
+                     meta={"format": "BROAD .mat", "sampling_rate": repr(fs), "info": str(d.get("info", "")),
+                           "_units": {"time_unit": "s (k / sampling_rate)", "gyro_unit": "rad/s",
+                                      "acc_unit": "m/s^2", "mag_unit": "uT"}},
                      source=str(path))
 
 

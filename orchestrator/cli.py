@@ -204,7 +204,8 @@ def cmd_simulate(args) -> int:
     s = outcome.summary
     if outcome.error is not None:
         print(f"airbearing: error: {outcome.error}", file=sys.stderr)
-        rows = (f"the rows done so far are in {results}" if results.is_file() else
+        done = (outcome.summary or {}).get("rows")
+        rows = (f"the rows done so far are in {results}" if results.is_file() and done != 0 else
                 "no row was computed (the run failed before its first step)")
         print(f"airbearing: {rows}; summary in {out / 'summary.json'}", file=sys.stderr)
         return EXIT_FAILED

@@ -191,12 +191,31 @@ def resolve_system(scenario: Scenario, fmu_dir: Optional[Path] = None) -> Resolv
                                 f"have; it has {', '.join(base.components)}")
     for name, table in mappings.items():
         interface = base.info(name).variables
+        onto: dict = {}
+        for ours, theirs in table.items():
+            if theirs in onto:
+                raise ScenarioError(f"name-mapping file {scenario.mapping[name]} maps both {onto[theirs]} and {ours} "
+                                    f"onto {theirs!r}: one variable of the replacement cannot stand for two of the "
+                                    "interface")
+            onto[theirs] = ours
         wrong = [k for k in table if k not in interface]
         if wrong:
             raise ScenarioError(f"name-mapping file {scenario.mapping[name]} maps {', '.join(wrong)}, which "
                                 f"component {name!r}'s interface does not have{suggest(wrong[0], interface)}; "
                                 "the keys are the interface's names (docs/interface.md), the values the "
                                 "replacement's")
+    for name in scenario.replace:  # a replacement that lacks the interface's names: all of them, and the fix
+        used = dict.fromkeys(_map_name(end, mappings).split(".", 1)[1] for conn in base.connections
+                             for end in (conn.start, conn.end) if end.split(".", 1)[0] == name)
+        theirs = system.info(name).variables
+        missing = [v for v in used if v not in theirs]
+        if missing:
+            hint = ("check the name-mapping file's names" if name in mappings else
+                    f"if it names them otherwise, give a name-mapping file (--mapping {name}=names.toml, or the "
+                    "scenario's [mapping]; docs/scenarios.md)")
+            what = "has none of the connected variables" if len(missing) == len(used) else "lacks the connected variable(s)"
+            raise ScenarioError(f"component {name!r} ({system.info(name).model_name}), the replacement, {what} "
+                                f"{', '.join(missing)}; {hint}")
     for conn in base.connections:
         system.connect(_map_name(conn.start, mappings), _map_name(conn.end, mappings), convert=conn.convert,
                        feedback=conn.feedback)
@@ -470,6 +489,8 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "components": {n: {"fmu": str(c.path), "model": system.info(n).model_name, "guid": system.info(n).guid}
                        for n, c in system.components.items()},
         "replaced": dict(scenario.replace),
+        "mapping": {name: {"file": str(scenario.resolve(path)), "variables": _read_mapping(scenario.resolve(path))}
+                    for name, path in scenario.mapping.items()},
         "algorithm": options.algorithm,
         "order": list(options.order) if options.order else None,
         "step_s": options.step,

@@ -437,6 +437,8 @@ def apply_isolation(system: System, names: Union[str, Iterable[str], None]) -> l
             names = default_isolation(system)
         else:
             names = [n.strip() for n in names.split(",") if n.strip()]
+            if not names:  # "" or ",": an unset shell variable, most likely; isolating nothing silently is not asked
+                raise UnknownComponentError("isolate names no component: give component names, all or default")
     names = list(dict.fromkeys(names))
     for name in names:
         if name not in system.components:

@@ -72,6 +72,18 @@ def _path(graph: dict[str, set[str]], src: str, dst: str, names: Sequence[str]) 
     return None
 
 
+def _refuse_self_loops(system: System) -> None:
+    """A component's output connected to its own input through its direct feedthrough: a one-component
+    algebraic loop (no order can resolve it), refused unless designated ``feedback``."""
+    for c in system.connections:
+        if c.start_component == c.end_component and not c.feedback and orders(system, c):
+            raise AlgebraicLoopError(
+                f"{c} connects component {c.start_component!r} to itself, and that output depends on that input "
+                "at the same time (direct feedthrough): an algebraic loop; mark the connection with "
+                "connect(..., feedback=True) to give the input the previous step's value, or remove it",
+                component=c.start_component)
+
+
 def derive_order(system: System) -> list[str]:
     """Topological order of the feedthrough connections (see :func:`orders`), without the feedback ones.
 
@@ -82,6 +94,7 @@ def derive_order(system: System) -> list[str]:
     AlgebraicLoopError
         If a cycle remains, naming it.
     """
+    _refuse_self_loops(system)
     names = list(system.components)
     graph = _edges(system, with_feedback=False)
     indeg = {n: 0 for n in names}
@@ -131,6 +144,7 @@ def check_order(system: System, order: Sequence[str]) -> list[str]:
     OrderError
         Naming the connection and the cycle that make the order impossible.
     """
+    _refuse_self_loops(system)
     names = list(system.components)
     order = list(order)
     for name in order:

@@ -57,6 +57,11 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "airbearing_case: an airbearing regression case file (added by the plugin)")
     config.pluginmanager.register(_UpdateSummary(), "airbearing-update-summary")
+    for option in ("airbearing_fmu_dir", "airbearing_baselines"):  # found now, not as a traceback in every case
+        value = config.getoption(option)
+        if value and Path(value).exists() and not Path(value).is_dir():
+            raise pytest.UsageError(f"--{option.replace('_', '-')} {value} is a file; it names a folder")
+    config._airbearing_case_names = {}
 
 
 def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> Optional["CaseFile"]:
@@ -72,8 +77,17 @@ class CaseFile(pytest.File):
     def collect(self):
         from .regress_case import load_case
 
+        from .regress_case import CaseFileError
+
         baselines = self.config.getoption("airbearing_baselines")
         case = load_case(self.path, Path(baselines) if baselines else None)
+        # two case files of one name in one baselines folder would write over each other's baseline
+        seen = getattr(self.config, "_airbearing_case_names", {})
+        key = (case.baseline_dir.resolve(), case.name)
+        if seen.get(key, self.path) != self.path:
+            raise CaseFileError(f"case files {seen[key]} and {self.path} would share the baseline "
+                                f"{case.baseline_paths[0]}; rename one")
+        seen[key] = self.path
         item = CaseItem.from_parent(self, name=case.name, case=case)
         item.add_marker("airbearing_case")
         for marker in self.config.getini("airbearing_markers"):

@@ -276,7 +276,12 @@ def run_case(case: RegressionCase, fmu_dir: Optional[Path] = None) -> CaseRun:
                        wall_time_s=_time.perf_counter() - start)
     data = outcome.result.as_dict()
     signals = {"time": np.asarray(data["time"], dtype=float)}
-    chosen = [c for c in data if case.compares_signal(c)]
+    text = [c for c in data if np.asarray(data[c]).dtype.kind not in "biuf"]  # String outputs: not signals
+    named = [c for c in text if c in case.signals_compare]
+    if named:
+        raise RegressionError(f"case {case.name}: signals.compare names {', '.join(named)}, a String output: "
+                              "signals are numbers compared within a tolerance; leave it out")
+    chosen = [c for c in data if case.compares_signal(c) and c not in text]
     # in the order of the case's patterns, then the recorded order
     rank = {c: min(i for i, p in enumerate(case.signals_compare) if name_matches(c, (p,))) for c in chosen}
     signals.update({c: np.asarray(data[c], dtype=float) for c in sorted(chosen, key=rank.__getitem__)})
@@ -299,6 +304,9 @@ def case_metrics(scenario: Scenario, data: dict, summary: dict) -> dict:
     """
     from .summary import summarize_loop
 
+    if summary.get("kind") == "generic system" or not isinstance(summary.get("controller"), dict):
+        # not our loop: the run's own generic figures (per signal: first, last, min, max, ...)
+        return dict(summary.get("metrics") or {})
     reference = tuple(float(scenario.parameters.get(f"controller.{a}_ref", 0.0)) for a in ("phi", "theta", "psi"))
     after = min(35.0, scenario.start_time + 0.5 * (scenario.stop_time - scenario.start_time))
     dead_band = math.radians(summary["controller"]["k_db_deg"])
@@ -340,7 +348,14 @@ def write_baseline(case: RegressionCase, run: CaseRun) -> tuple[Path, Path]:
     if run.error is not None:
         raise RegressionError(f"case {case.name}: the run failed, no baseline written: {run.error}")
     json_path, csv_path = case.baseline_paths
-    json_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RegressionError(f"case {case.name}: the baselines folder {json_path.parent} cannot be made "
+                              f"({exc.strerror or exc}): name a folder") from None
+    for path in (json_path, csv_path):
+        if path.is_dir():
+            raise RegressionError(f"case {case.name}: baseline {path} is a folder; remove it to write the baseline")
     cols = list(run.signals)
     trajectory = {"file": csv_path.name, "every": case.signal_default.every,
                   "tolerance": case.signal_default.tolerance.abs, "columns": cols}
@@ -387,27 +402,37 @@ def read_baseline(case: RegressionCase) -> Optional[Baseline]:
         For a file that cannot be read, or a baseline of another case.
     """
     json_path, csv_path = case.baseline_paths
+    fix = "; run --update to write it again (if the run is the one to trust)"
+    for path in (json_path, csv_path):
+        if path.is_dir():
+            raise RegressionError(f"baseline {path} is a folder, not a baseline file; remove it and run --update")
     if not json_path.is_file():
         return None
     try:
-        doc = json.loads(json_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise RegressionError(f"baseline {json_path} is not valid JSON: {exc}") from None
+        doc = json.loads(json_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RegressionError(f"baseline {json_path} is not valid JSON: {exc}{fix}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("metrics", {}), dict):
-        raise RegressionError(f"baseline {json_path} is not a baseline (no metrics table)")
+        raise RegressionError(f"baseline {json_path} is not a baseline (no metrics table){fix}")
+    odd = [k for k, v in doc.get("metrics", {}).items() if v is not None and not isinstance(v, (int, float, str))]
+    if odd:
+        raise RegressionError(f"baseline {json_path}: metric {odd[0]} is {doc['metrics'][odd[0]]!r}, not a number or "
+                              f"a string (edited by hand?){fix}")
     if doc.get("case") != case.name:
         raise RegressionError(f"baseline {json_path} belongs to case {doc.get('case')!r}, not {case.name!r}")
     if not csv_path.is_file():
         return Baseline(doc, None)
     try:
         rows = list(csv.reader(io.StringIO(gzip.decompress(csv_path.read_bytes()).decode())))
+        if not rows:
+            raise ValueError("it holds no line")
         cols = rows[0]
         if cols[0] != "time" or any(len(r) != len(cols) for r in rows[1:]):
             raise ValueError("the first column must be time and every row as long as the header")
         table = [[float(x) if x != "" else math.nan for x in r] for r in rows[1:]]
         present = np.array([[x != "" for x in r] for r in rows[1:]], dtype=bool).reshape(-1, len(cols))
     except (OSError, EOFError, UnicodeDecodeError, IndexError, ValueError) as exc:
-        raise RegressionError(f"baseline {csv_path} cannot be read: {exc}") from None
+        raise RegressionError(f"baseline {csv_path} cannot be read: {exc or type(exc).__name__}{fix}") from None
     values = np.array(table, dtype=float).reshape(-1, len(cols))
     t = values[:, 0]
     signals = {c: (t[present[:, j]], values[present[:, j], j]) for j, c in enumerate(cols) if j > 0}
@@ -698,7 +723,12 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
 
 
 def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path]) -> CaseReport:
-    baseline = read_baseline(case)
+    try:
+        baseline = read_baseline(case)
+    except RegressionError:
+        if not update:
+            raise
+        baseline = None  # --update makes it again: a damaged baseline is what it is for
     if baseline is None and not update:  # nothing to compare with: do not run
         return compare_case(case, CaseRun({}, {}, {}), None)
     run = run_case(case, fmu_dir)

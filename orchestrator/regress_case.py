@@ -347,7 +347,9 @@ def load_case(path: Path | str, baseline_dir: Optional[Path] = None) -> Regressi
 
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise CaseFileError(f"case file {path} is not UTF-8 text: save it as UTF-8") from None
     except FileNotFoundError:
         raise CaseFileError(f"case file {path} does not exist") from None
     except IsADirectoryError:
@@ -401,6 +403,8 @@ def load_case(path: Path | str, baseline_dir: Optional[Path] = None) -> Regressi
     for pattern, table in _table(path, "signals.tolerance", signals.get("tolerance", {})).items():
         table = _table(path, f"signals.tolerance.{pattern!r}", table)
         _unknown(path, f"signals.tolerance.{pattern!r}", table, _RULE)
+        if not table:  # an empty rule would change nothing and hide the rules after it
+            raise _err(path, f"signals.tolerance.{pattern!r} is empty: give abs, rel, every and/or window")
         rules.append((pattern, _rule_fields(path, f"signals.tolerance.{pattern!r}", table)))
 
     description = data.get("description", "")

@@ -28,7 +28,7 @@ from typing import Optional, Union
 from xml.etree import ElementTree as ET
 
 from .archives import ArchiveError, parse_xml, remove_folder, safe_extract, temporary_folder
-from .errors import SspError, suggest
+from .errors import FmuLoadError, SspError, suggest
 from .execution import OptionsError
 from .master import SignalTable, SimulationOptions, System
 
@@ -416,8 +416,12 @@ def _read_extracted(path: Path, base: Path, allow_external: bool) -> SspContent:
             values = binding.find(_q("ssd", "ParameterValues"))
             if values is not None:
                 params.update(_parameters(values, f"component {name}"))
-        system.add_component(name, fmu, parameters=params)
-        _check_connectors(path, cel, name, source, system.info(name))
+        try:
+            system.add_component(name, fmu, parameters=params)
+            info = system.info(name)
+        except FmuLoadError as exc:  # named by its place in the SSP, not by the temporary folder it was unpacked to
+            raise SspError(f"{path}: {str(exc).replace(str(fmu), source)}") from None
+        _check_connectors(path, cel, name, source, info)
     connections = sysel.find(_q("ssd", "Connections"))
     for c in (connections if connections is not None else []):
         missing = [a for a in ("startElement", "startConnector", "endElement", "endConnector") if not c.get(a)]

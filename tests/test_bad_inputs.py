@@ -100,6 +100,31 @@ def _loop_results(folder: Path, rows: str = "0.0,{v}\n0.05,{v}\n", value: str = 
     return folder
 
 
+def _zero_quaternions(text: str) -> str:
+    """The example recording with every reference quaternion written as 0, 0, 0, 0."""
+    head, sep, body = text.partition("\ntime,")
+    first, _, rows = body.partition("\n")
+    names = ("time," + first).split(",")
+    cols = [names.index(c) for c in ("q_ref_w", "q_ref_x", "q_ref_y", "q_ref_z")]
+    out = []
+    for row in rows.splitlines():
+        cells = row.split(",")
+        for j in cols:
+            cells[j] = "0"
+        out.append(",".join(cells))
+    return head + sep + first + "\n" + "\n".join(out) + "\n"
+
+
+def _copy_reference_fmu(name: str, dest: Path) -> Path:
+    """One of the Modelica Reference FMUs (FMUs we did not write), or skip when they are not at hand."""
+    import shutil
+
+    src = ROOT.parent / "shared" / "data" / "reference-fmus" / name
+    if not src.is_file():
+        pytest.skip(f"{src} is not here")
+    return Path(shutil.copy(src, dest))
+
+
 def _two_runs(t: Path, b_rows: str) -> None:
     _write(t / "a" / "results.csv", "time,x.y\n0.0,1.0\n0.05,2.0\n0.1,3.0\n")
     _write(t / "b" / "results.csv", "time,x.y\n" + b_rows)
@@ -433,6 +458,31 @@ CASES = [
      r"execution order names 'a', which is not a component"),
     ("export-ssp-nan-parameter", ["export-ssp", "{tmp}/x.ssp", "--set", "controller.k_db=nan", "--fmu-dir", "{fmus}"],
      None, 1, r"controller.k_db = nan cannot be written into an SSP file"),
+    ("bench-header-only", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s.partition("\ntime,")[0] + "\ntime,"
+                                  + s.partition("\ntime,")[2].partition("\n")[0] + "\n"), 1,
+     r"rec.csv: no data rows after the header"),
+    ("bench-quaternion-zero", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", _zero_quaternions), 1,
+     r"the reference quaternion of data row 1 has norm 0 .*check the columns q_ref_w .. q_ref_z"),
+    ("bench-frame-twice", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s.replace("# frame: ENU\n", "# frame: ENU\n# frame: NED\n")),
+     1, r"the header gives frame twice, as 'ENU' and 'NED'"),
+    ("bench-movement-2", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s.replace(",1\n", ",2\n")), 1,
+     r"movement is 2 in data row \d+: it is 1 for a sample the error measures count"),
+    ("bench-clock-far-too-fast", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s.replace("# source:", "# time_unit: us\n# source:")), 1,
+     r"rec.csv: 5e\+07 Hz, a sample every 2e-08 s, where an IMU records at a few kHz at most: its time_unit is 'us'"),
+    ("simulate-isolate-empty", ["simulate", "--isolate", "", "--stop-time", "0.5", "--fmu-dir", "{fmus}", "--out",
+                                "{tmp}/o", "--no-plots"], None, 1, r"isolate names no component"),
+    ("simulate-replacement-with-other-names", ["simulate", "--replace", "plant={tmp}/x.fmu", "--fmu-dir", "{fmus}"],
+     lambda t: _copy_reference_fmu("VanDerPol.fmu", t / "x.fmu"), 1,
+     r"component 'plant' \(Van der Pol oscillator\), the replacement, has none of the connected variables "
+     r"meas_phi, .*give a name-mapping file \(--mapping plant=names.toml"),
+    ("simulate-mapping-two-onto-one", ["simulate", "--mapping", "plant={tmp}/m.toml", "--fmu-dir", "{fmus}"],
+     lambda t: _write(t / "m.toml", '[variables]\nmeas_phi = "meas_phi"\nmeas_psi = "meas_phi"\n'), 1,
+     r"maps both meas_phi and meas_psi onto 'meas_phi'"),
     ("export-ssp-an-fmu-as-scenario", ["export-ssp", "{tmp}/x.ssp", "{tmp}/y.fmu", "--fmu-dir", "{fmus}"],
      lambda t: _zip(t / "y.fmu", {"modelDescription.xml": "<a/>"}), 1,
      r"y.fmu is an FMU, not a scenario file: to run it in the system, name it with --replace"),

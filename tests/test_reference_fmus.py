@@ -205,3 +205,42 @@ def test_simulate_command_runs_an_ssp_of_fmus_that_are_not_ours(tmp_path):
 
     rows = read_csv(out / "results.csv")
     np.testing.assert_array_equal(rows["ball.h"][:len(ref)], ref["h"])
+
+
+def test_a_regression_case_on_a_system_of_fmus_that_are_not_ours(tmp_path):
+    """A lab's own system test on a system that is not our loop (two Feedthroughs, String outputs among
+    them): its metrics are the run's generic figures, its String outputs are left out of the signals
+    (they were a ValueError traceback, and the loop metrics a TypeError), and a changed input fails it."""
+    from orchestrator.cli import main
+    from orchestrator.master import SimulationOptions
+    from orchestrator.ssp import write_ssp
+
+    write_ssp(_feedthrough_pair(False), tmp_path / "pair.ssp", SimulationOptions(stop_time=0.2, step=0.004))
+    case = tmp_path / "regress_pair.toml"
+    case.write_text('scenario = "pair.ssp"\n')
+    assert main(["regress", str(case), "--update"]) == 0
+    doc = (tmp_path / "pair.json").read_text()
+    assert "b.String_output" in doc and "settling_time_s" not in doc
+    assert main(["regress", str(case)]) == 0
+    case.write_text('scenario = "pair.ssp"\nset = { "a.Float64_discrete_input" = 3.5 }\n')
+    assert main(["regress", str(case)]) == 1
+    case.write_text('scenario = "pair.ssp"\n[signals]\ncompare = ["b.String_output"]\n')
+    assert main(["regress", str(case)]) == 1
+
+
+def test_a_component_fed_back_to_itself_through_its_feedthrough_is_an_algebraic_loop():
+    """Feedthrough's output connected to its own input: no order resolves it, and it was run silently (the
+    input's start value lost); refused naming the connection, unless designated feedback (then the
+    previous step's value), and run under Jacobi, where every input is the previous step's."""
+    from orchestrator.errors import AlgebraicLoopError
+
+    def loop(feedback=False):
+        system = System()
+        system.add_component("f", REF / "Feedthrough.fmu")
+        system.connect("f.Int32_output", "f.Int32_input", feedback=feedback)
+        return system
+
+    with pytest.raises(AlgebraicLoopError, match=r"f.Int32_output -> f.Int32_input connects component 'f' to itself"):
+        simulate(loop(), SimulationOptions(stop_time=0.2, step=0.1))
+    assert len(simulate(loop(feedback=True), SimulationOptions(stop_time=0.2, step=0.1))["f.Int32_output"]) == 3
+    assert len(simulate(loop(), SimulationOptions(stop_time=0.2, step=0.1, algorithm="jacobi"))["f.Int32_output"]) == 3

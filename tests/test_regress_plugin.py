@@ -97,3 +97,48 @@ def test_plugin_collects_updates_selects_and_reports_case_files(lab, monkeypatch
     assert testcase.get("name") == "beta"
     (failure,) = testcase.iter("failure")
     assert [line for line in failure.text.splitlines() if line.startswith("beta: ")] == failing
+
+
+def test_a_labs_mistakes_are_one_line_each(lab, monkeypatch, tmp_path):
+    """Found by trying the plugin as a lab would: two case files of one name sharing a baselines folder
+    (the second's baseline silently overwrote the first's), a case file that is not UTF-8, an empty signal
+    rule, --airbearing-fmu-dir naming a file and a hand-edited baseline each get one line (were
+    tracebacks or a silent pass), and --airbearing-update writes a damaged baseline again."""
+    import json
+
+    pytester, opts = lab
+    monkeypatch.delenv("CI", raising=False)
+    (pytester.path / "other").mkdir()
+    (pytester.path / "other" / "regress_alpha.toml").write_text('scenario = "../scenarios/loop.toml"\nstop_time = 1.0\n')
+    shared = f"--airbearing-baselines={tmp_path / 'baselines'}"
+    result = pytester.runpytest("cases/regress_alpha.toml", "other/regress_alpha.toml", shared, *opts)
+    assert result.ret != 0
+    result.stdout.fnmatch_lines(["*case files *regress_alpha.toml and *regress_alpha.toml would share the baseline "
+                                 "*alpha.json; rename one*"])
+    (pytester.path / "cases" / "regress_latin.toml").write_bytes(b'scenario = "../scenarios/loop.toml"\n'
+                                                                 b'description = "caf\xe9"\n')
+    (pytester.path / "cases" / "regress_empty_rule.toml").write_text(
+        'scenario = "../scenarios/loop.toml"\n[signals]\ntolerance = { "plant.phi" = {} }\n')
+    result = pytester.runpytest("cases/regress_latin.toml", "cases/regress_empty_rule.toml", *opts)
+    result.stdout.fnmatch_lines(["*case file *regress_latin.toml is not UTF-8 text: save it as UTF-8*"])
+    result.stdout.fnmatch_lines(["*signals.tolerance.'plant.phi' is empty: give abs, rel, every and/or window*"])
+    assert "Traceback" not in result.stdout.str() and "UnicodeDecodeError" not in result.stdout.str()
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    result = pytester.runpytest("cases/regress_alpha.toml", f"--airbearing-fmu-dir={afile}", "-p", "no:cacheprovider")
+    assert result.ret != 0
+    result.stderr.fnmatch_lines([f"*--airbearing-fmu-dir {afile} is a file; it names a folder*"])
+    # a baseline edited by hand, then written again by --airbearing-update
+    assert pytester.runpytest("cases/regress_alpha.toml", "--airbearing-update", *opts).ret == 0
+    doc_path = pytester.path / "cases" / "alpha.json"
+    doc = json.loads(doc_path.read_text())
+    key = next(k for k, v in doc["metrics"].items() if isinstance(v, float))
+    doc["metrics"][key] = [1, 2]
+    doc_path.write_text(json.dumps(doc))
+    result = pytester.runpytest("cases/regress_alpha.toml", *opts)
+    assert result.ret != 0
+    result.stdout.fnmatch_lines([f"*alpha.json: metric {key} is [[]1, 2[]], not a number or a string (edited by "
+                                 "hand?); run --update to write it again*"])
+    assert "TypeError" not in result.stdout.str()
+    assert pytester.runpytest("cases/regress_alpha.toml", "--airbearing-update", *opts).ret == 0
+    assert pytester.runpytest("cases/regress_alpha.toml", *opts).ret == 0

@@ -59,12 +59,30 @@ class ScenarioError(AirbearingError, ValueError):
     """A scenario file that cannot be read or holds an invalid entry."""
 
 
+_SI_UNITS = {"deg": "rad", "deg/s": "rad/s", "rad": "rad", "rad/s": "rad/s", "s": "s"}
+
+
+class Quantity(float):
+    """A value given with a unit (``"1 deg"``), in SI, that remembers the SI unit and the text it was
+    written as: a parameter whose FMU variable declares another unit refuses it
+    (:func:`orchestrator.system._check_value`), instead of taking ``"0.5 s"`` as 0.5 rad."""
+
+    def __new__(cls, value: float, unit: str, text: str) -> "Quantity":
+        q = super().__new__(cls, value)
+        q.unit, q.text = unit, text
+        return q
+
+    def __reduce__(self):
+        return Quantity, (float(self), self.unit, self.text)
+
+
 def parse_quantity(value: Any) -> Any:
-    """Number with an optional unit (``"1 deg"``, ``"0.5deg"``, ``"-3 deg/s"``) in SI; other values unchanged."""
+    """Number with an optional unit (``"1 deg"``, ``"0.5deg"``, ``"-3 deg/s"``) in SI, as a :class:`Quantity`
+    (a float); other values unchanged."""
     if isinstance(value, str):
         m = _QUANTITY.match(value)
         if m:
-            return float(m.group(1)) * _UNIT_FACTORS[m.group(2)]
+            return Quantity(float(m.group(1)) * _UNIT_FACTORS[m.group(2)], _SI_UNITS[m.group(2)], value.strip())
     return value
 
 

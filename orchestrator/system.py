@@ -405,6 +405,14 @@ def _check_value(component: str, v: Variable, value: Value) -> Value:
         # a number with a unit the scenario does not read ('-50 degrees', '2.21 kg')
         bad = (f"{component}.{v.name} is {v.type}{f' in {v.unit}' if v.unit else ''}; {value!r} is not a number: "
                f"give it in SI, or as a number with one of the units {', '.join(QUANTITY_UNITS)} (as '1.5 deg')")
+    unit = getattr(value, "unit", None)  # a scenario.Quantity: a number given with a unit
+    if unit is not None:
+        if v.type != "Real":
+            raise UnknownVariableError(f"{component}.{v.name} is {v.type}; {value.text!r} is a quantity in {unit}, "
+                                       "not a whole number", **where)
+        if v.unit and v.unit != unit:
+            raise ParameterValueError(f"{component}.{v.name} is in {v.unit}; {value.text!r} is in {unit}: give it "
+                                      f"in {v.unit} (or with a unit of that kind)", **where)
     if v.type == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise UnknownVariableError(bad, **where)

@@ -117,12 +117,22 @@ class SimulationOptions:
     def __post_init__(self) -> None:
         for name in ("stop_time", "start_time", "step"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
                 raise OptionsError(f"{name} = {value!r} must be a number of seconds")
         for name in ("flush_every", "record_every", "max_rows"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise OptionsError(f"{name} = {value!r} must be a whole number >= 1")
+        for name in ("check_finite", "fmu_logging"):  # "no" is a true value: not taken for a flag
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_)):
+                raise OptionsError(f"{name} = {value!r} must be True or False")
+        if isinstance(self.order, (str, bytes)):  # "plant" would be read letter by letter
+            raise OptionsError(f"order = {self.order!r} must be a sequence of component names, e.g. "
+                               "('estimator', 'controller', 'plant')")
+        if self.step_timeout is not None and (isinstance(self.step_timeout, bool)
+                                              or not isinstance(self.step_timeout, (int, float))):
+            raise OptionsError(f"step_timeout = {self.step_timeout!r} must be a number of seconds")
         if self.algorithm not in ALGORITHMS:
             raise OptionsError(f"algorithm {self.algorithm!r}: choose one of {', '.join(ALGORITHMS)}")
         if not (self.step > 0 and math.isfinite(self.step)):

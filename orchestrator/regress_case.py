@@ -436,6 +436,8 @@ def find_cases(paths: Sequence[Path | str], baseline_dir: Optional[Path] = None,
         For a path that does not exist, a folder without case files, an invalid case file,
         or two cases of the same name sharing one baseline folder.
     """
+    if isinstance(paths, (str, Path)):  # one path, not the characters of one
+        paths = [paths]
     cases = []
     for p in paths:
         p = Path(p)

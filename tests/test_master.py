@@ -498,3 +498,18 @@ def test_record_every_and_the_row_bound(test_fmus):
     with pytest.raises(OptionsError, match="must be a number of seconds"):
         SimulationOptions(stop_time=True)
     SimulationOptions(stop_time=1e7, step=0.1, record_every=100)  # 100 001 rows: fine
+
+
+def test_options_refuse_values_a_python_caller_gets_wrong():
+    """Found by trying the API: a truthy string taken as a flag ("no" switched the finiteness check on),
+    an order given as one string (read letter by letter), a step timeout as text (a TypeError deep
+    inside); numpy numbers are numbers."""
+    from orchestrator.execution import OptionsError
+
+    for kwargs, message in ((dict(check_finite="no"), r"check_finite = 'no' must be True or False"),
+                            (dict(fmu_logging="false"), r"fmu_logging = 'false' must be True or False"),
+                            (dict(order="plant"), r"order = 'plant' must be a sequence of component names"),
+                            (dict(step_timeout="5"), r"step_timeout = '5' must be a number of seconds")):
+        with pytest.raises(OptionsError, match=message):
+            SimulationOptions(stop_time=1.0, step=0.1, **kwargs)
+    assert SimulationOptions(stop_time=np.float64(1.0), step=np.float64(0.1)).n_steps == 10

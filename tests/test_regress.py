@@ -418,3 +418,11 @@ def test_a_case_that_cannot_run_is_reported_and_the_others_still_run(lab, built_
     assert "regress: baselines written for 1 case(s)" in out
     xml = junit.read_text()
     assert xml.count("<testcase") == 3 and xml.count("<error") == 2
+
+
+def test_find_cases_takes_one_path_as_one_path(lab):
+    """``find_cases("cases")`` searched for the folders "c", "a", ... (and "/" walked the file system)."""
+    from orchestrator.regress_case import find_cases
+
+    assert [c.name for c in find_cases(lab / "cases")] == [c.name for c in find_cases([lab / "cases"])]
+    assert [c.name for c in find_cases(str(lab / "cases"))] == [c.name for c in find_cases([lab / "cases"])]

@@ -972,7 +972,10 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "acc_lp_filter", "mag_ref_samples", "mag_gate_norm", "mag_gate_dip",
                                              "mag_gate_samples", "mag_dev_deadband", "mag_dev_deadband_dip",
                                              "mag_innovation_gate")}
-        | {"gyro_timing": gyro_timing(rec, options)} | _sigmas_used(params),
+        | {"gyro_timing": gyro_timing(rec, options)} | _sigmas_used(params)
+        # what the run's measurement does not use is not reported as used
+        | ({"mag_mode": f"not used ({params['measurement']} measurement; {params['mag_mode']} given)"}
+           if params["measurement"] != "vectors" else {}),
         "preset_adapted": _adaptation_report(rec, options, al),
         "alignment": align_report,
         "reference_field": field_report,

@@ -1058,3 +1058,15 @@ def test_what_the_reader_ignored_or_assumed_is_said(tmp_path, fmu_dir, player_an
     check = gyro_scale_check(flipped)
     assert check["scale"] < -0.25 and "the other way round" in check["warnings"][0]
     assert "deg/s" not in check["warnings"][0]
+
+
+@pytest.mark.integration
+def test_an_option_the_measurement_does_not_use_is_not_reported_as_used(tmp_path, fmu_dir, player_and_estimator):
+    """--mag-mode with --measurement accmag changed nothing, and summary.json said mag_mode full."""
+    from fmus.player.recording import write_recording_csv
+
+    path = write_recording_csv(tmp_path / "r.csv", synthesize_recording(duration_s=4.0, still_s=3.0, seed=1))
+    runs = [run_bench(path, tmp_path / m, BenchOptions(measurement="accmag", mag_mode=m), fmu_dir=fmu_dir,
+                      plots=False) for m in ("full", "heading")]
+    assert (tmp_path / "full" / "results.csv").read_bytes() == (tmp_path / "heading" / "results.csv").read_bytes()
+    assert runs[0].summary["estimator"]["mag_mode"] == "not used (accmag measurement; full given)"

@@ -699,6 +699,13 @@ def simulate(system: System, options: SimulationOptions, outputs: Optional[Itera
     """
     if not isinstance(options, SimulationOptions):
         raise TypeError("options must be a SimulationOptions")
+    if not isinstance(system, System):
+        raise TypeError(f"simulate needs a System, not {type(system).__name__}: build one with System() and "
+                        "add_component, or orchestrator.ssp.read_ssp(path).system for an SSP file")
+    if isinstance(outputs, str):  # "plant.phi" would be read letter by letter
+        outputs = [outputs]
+    if csv_path is not None and Path(csv_path).is_dir():
+        raise CosimError(f"csv_path {csv_path} is a folder; give the results file to write")
     if not system.components:
         raise CosimError("the system has no components")
     names = system.expand_outputs(outputs)

@@ -343,7 +343,7 @@ def json_ready(obj: Any) -> Any:
     return obj
 
 
-def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = None,
+def run_scenario(scenario: Union[Scenario, str, os.PathLike], out_dir: Path, fmu_dir: Optional[Path] = None,
                  progress: Optional[Callable[[int, int, float], None]] = None, plots: bool = True,
                  isolate: Union[str, Sequence[str], None] = None, step_timeout: Optional[float] = None,
                  on_hang: Optional[Callable[[CosimError], None]] = None, results_format: str = "csv",
@@ -356,7 +356,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
 
     Parameters
     ----------
-    scenario : Scenario
+    scenario : Scenario or path
+        A scenario, or a scenario file (read with :func:`~orchestrator.scenario.load_scenario`).
     out_dir : Path
     fmu_dir : Path, optional
         Build folder of our FMUs (default :func:`fmus.build.default_build_dir`).
@@ -390,7 +391,16 @@ def run_scenario(scenario: Scenario, out_dir: Path, fmu_dir: Optional[Path] = No
     """
     from .results import result_file_name
 
+    if isinstance(scenario, (str, os.PathLike)):  # a scenario file's path: read it
+        from .scenario import load_scenario
+
+        scenario = load_scenario(Path(scenario))
+    elif not isinstance(scenario, Scenario):
+        raise TypeError(f"run_scenario needs a Scenario (orchestrator.scenario.load_scenario) or a scenario file's "
+                        f"path, not {type(scenario).__name__}")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ScenarioError(f"the output folder {out_dir} is a file; name a folder")
     result_file_name(results_format)  # refused before anything is written
     out_dir.mkdir(parents=True, exist_ok=True)
     with folder_lock(out_dir):

@@ -711,6 +711,9 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
     """
     reports = []
     for case in (builtin_cases() if cases is None else cases):
+        if not isinstance(case, RegressionCase):
+            raise TypeError(f"regress takes RegressionCase objects, not {type(case).__name__} ({case!r}): read case "
+                            "files with orchestrator.regress.select_cases(paths)")
         if log is not None:
             log(f"running {case.name}" + (f": {case.description}" if case.description else ""))
         try:

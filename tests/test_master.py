@@ -513,3 +513,11 @@ def test_options_refuse_values_a_python_caller_gets_wrong():
         with pytest.raises(OptionsError, match=message):
             SimulationOptions(stop_time=1.0, step=0.1, **kwargs)
     assert SimulationOptions(stop_time=np.float64(1.0), step=np.float64(0.1)).n_steps == 10
+
+
+def test_simulate_names_what_it_was_given_instead_of_a_system(tmp_path):
+    """simulate(None, ...) was "'NoneType' object has no attribute 'components'"."""
+    with pytest.raises(TypeError, match=r"simulate needs a System, not NoneType"):
+        simulate(None, SimulationOptions(stop_time=1.0, step=0.1))
+    with pytest.raises(TypeError, match=r"simulate needs a System, not str: .*read_ssp"):
+        simulate("sys.ssp", SimulationOptions(stop_time=1.0, step=0.1))

@@ -426,3 +426,17 @@ def test_find_cases_takes_one_path_as_one_path(lab):
 
     assert [c.name for c in find_cases(lab / "cases")] == [c.name for c in find_cases([lab / "cases"])]
     assert [c.name for c in find_cases(str(lab / "cases"))] == [c.name for c in find_cases([lab / "cases"])]
+
+
+def test_regress_and_run_scenario_take_what_a_caller_would_pass(lab, built_fmus, fmu_dir, tmp_path):
+    """regress(["case.toml"]) was "'str' object has no attribute 'baseline_paths'"; run_scenario of a
+    scenario file's path was "'str' object has no attribute 'mapping'": the path is read, the str named."""
+    from orchestrator.experiment import run_scenario
+    from orchestrator.regress import regress
+
+    with pytest.raises(TypeError, match=r"regress takes RegressionCase objects, not str .*select_cases\(paths\)"):
+        regress([str(lab / "cases" / "regress_short.toml")])
+    outcome = run_scenario(str(lab / "scenarios" / "short.toml"), tmp_path / "run", fmu_dir=fmu_dir, plots=False)
+    assert outcome.error is None and (tmp_path / "run" / "results.csv").is_file()
+    with pytest.raises(TypeError, match=r"run_scenario needs a Scenario .* not int"):
+        run_scenario(5, tmp_path / "run")

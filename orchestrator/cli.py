@@ -936,7 +936,8 @@ def _parser() -> argparse.ArgumentParser:
     add_run_options(c)
     c.add_argument("--workers", type=int, default=2, help="local Dask worker processes (0: in this process)")
     c.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on an existing Dask cluster")
-    c.add_argument("--no-reuse", action="store_true", help="load the FMUs again for every run")
+    c.add_argument("--no-reuse", action="store_true", help="load the FMUs again for every run (without it, this project's FMUs are "
+                   "reused with fmi2Reset; another tool's are always loaded again)")
     c.add_argument("--out", type=_path, help="output folder (default out/campaign-<scenario name>)")
     c.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     c.add_argument("--resume", action="store_true", help="run only the runs that --out lacks or records as "

@@ -68,7 +68,8 @@ class Link:
 
 
 class InstancePool:
-    """FMU instances kept alive between runs and reused with ``fmi2Reset`` (campaigns).
+    """FMU instances kept alive between runs and reused with ``fmi2Reset`` (campaigns); only this
+    project's FMUs, whose reset is tested (another tool's are instantiated afresh every run).
 
     Pass one to :func:`~orchestrator.execution.simulate`: each slave takes an idle instance
     of the same FMU file and instance name if the pool has one (``fmi2Reset`` instead of
@@ -472,7 +473,7 @@ class FmuSlave(Slave):
         instance = self.instance
         if instance is None:
             return
-        if self.pool is not None and self.instantiated and self.failed_status <= 1:
+        if self.pool is not None and self.instantiated and self.failed_status <= 1 and self._resettable():
             if instance.terminate() <= 1:
                 self.pool.give(InstancePool.key(self.name, self.info), instance)
                 self.instance, self.instantiated = None, False
@@ -484,6 +485,14 @@ class FmuSlave(Slave):
         finally:
             self.instance = None
             remove_folder(instance.unzipdir)
+
+    def _resettable(self) -> bool:
+        """Whether the instance may be kept for ``fmi2Reset``: only this project's FMUs, whose reset is tested.
+        Another tool's may not reset all its state (the Reference FMUs' Stair.fmu ends its second run at
+        t = 0.2 s after fmi2Reset), so theirs are freed and instantiated again for every run."""
+        from .isolation import built_by_this_project
+
+        return built_by_this_project(self.info)
 
     # -- raw calls -------------------------------------------------------------------------------
     def _get_calls(self) -> tuple:

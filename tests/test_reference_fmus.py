@@ -244,3 +244,18 @@ def test_a_component_fed_back_to_itself_through_its_feedthrough_is_an_algebraic_
         simulate(loop(), SimulationOptions(stop_time=0.2, step=0.1))
     assert len(simulate(loop(feedback=True), SimulationOptions(stop_time=0.2, step=0.1))["f.Int32_output"]) == 3
     assert len(simulate(loop(), SimulationOptions(stop_time=0.2, step=0.1, algorithm="jacobi"))["f.Int32_output"]) == 3
+
+
+def test_a_pool_reuses_only_our_fmus_so_another_tools_reset_cannot_shorten_a_run():
+    """Stair.fmu after fmi2Reset ends its run at t = 0.2 s (as under fmpy): a pooled second run ended
+    there, silently (campaigns reuse instances by default). Another tool's FMU is instantiated afresh."""
+    from orchestrator.master import InstancePool
+
+    pool = InstancePool()
+    system = System()
+    system.add_component("a", REF / "Stair.fmu")
+    options = SimulationOptions(stop_time=12.0, step=0.5)
+    first, second = (simulate(system, options, pool=pool) for _ in range(2))
+    assert second.time[-1] == first.time[-1] == 9.0
+    assert (pool.loads, pool.resets) == (2, 0)
+    pool.close()

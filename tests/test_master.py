@@ -465,21 +465,33 @@ def test_final_values_hold_every_output_as_of_the_last_row(test_fmus):
     assert isinstance(r.final["source.y"], float) and np.isfinite(r.final["source.y"])
 
 
-def test_instance_pool_reuses_instances_bit_for_bit(test_fmus, instances):
+def test_instance_pool_reuses_instances_bit_for_bit(test_fmus, built_fmus, instances):
+    """Our FMUs are kept and reset (bit for bit as fresh); FMUs of another runtime (the test FMUs, built
+    with pythonfmu's own) are instantiated afresh every run, as their reset is not ours to trust."""
     from orchestrator.master import InstancePool
 
+    def ours():
+        system = System()
+        system.add_component("plant", built_fmus["plant"], parameters={"seed": 3})
+        system.add_component("controller", built_fmus["controller"])
+        system.connect("plant.meas_phi", "controller.phi")
+        return system
+
     options = SimulationOptions(stop_time=1.0, step=0.1)
-    fresh = simulate(chain(test_fmus), options)
-    pool = InstancePool()
-    try:
-        first = simulate(chain(test_fmus), options, pool=pool)
-        second = simulate(chain(test_fmus), options, pool=pool)
-    finally:
-        pool.close()
-    assert (pool.loads, pool.resets) == (2, 2)  # two components loaded once, reset once
-    np.testing.assert_array_equal(first.data, fresh.data)
-    np.testing.assert_array_equal(second.data, fresh.data)
-    assert instances["instantiated"] == instances["freed"] == 4  # 2 for the fresh run, 2 kept by the pool
+    for make, counts, created in ((ours, (2, 2), 4), (lambda: chain(test_fmus), (4, 0), 6)):
+        before = dict(instances)
+        fresh = simulate(make(), options)
+        pool = InstancePool()
+        try:
+            first = simulate(make(), options, pool=pool)
+            second = simulate(make(), options, pool=pool)
+        finally:
+            pool.close()
+        assert (pool.loads, pool.resets) == counts
+        np.testing.assert_array_equal(first.data, fresh.data)
+        np.testing.assert_array_equal(second.data, fresh.data)
+        # ours: 2 for the fresh run, 2 kept by the pool; theirs: 2 for each of the three runs
+        assert instances["instantiated"] - before["instantiated"] == instances["freed"] - before["freed"] == created
 
 
 def test_record_every_and_the_row_bound(test_fmus):

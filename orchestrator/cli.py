@@ -587,8 +587,6 @@ def cmd_bench(args) -> int:
                            record_all=args.record_all, source=args.source, gyro_timing=args.gyro_timing,
                            adapt_preset=not args.no_adapt_preset)
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} is a file; --out names a folder (the command writes its files into it)")
     bar: list = []  # (update, close), made at the first sample, when the number of samples is known
 
     def progress(k: int, n: int, t: float) -> None:
@@ -772,8 +770,7 @@ def cmd_compare(args) -> int:
 
     for run in runs[1:]:
         t0, t1 = overlap(runs[0], run)
-        if (t0, t1) != (float(runs[0].time[0]), float(runs[0].time[-1])) or (t0, t1) != (float(run.time[0]),
-                                                                                        float(run.time[-1])):
+        if (run.time[0], run.time[-1]) != (runs[0].time[0], runs[0].time[-1]):
             print(f"note: {run.label} covers t = {run.time[0]:g} .. {run.time[-1]:g} s, the reference "
                   f"{runs[0].time[0]:g} .. {runs[0].time[-1]:g} s: compared over {t0:g} .. {t1:g} s only")
     print(f"{'signal':32} {'run':24} {'max |diff|':>12} {'at t [s]':>10} {'max rel':>10}")

@@ -95,9 +95,11 @@ def _read_mapping(path: Path) -> dict[str, str]:
     return variables
 
 
-def scenario_outputs(scenario: Scenario) -> Optional[list[str]]:
-    """The recorded outputs of a scenario under its name mappings (None: every output, ``"*"``)."""
-    mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+def scenario_outputs(scenario: Scenario, mappings: Optional[dict] = None) -> Optional[list[str]]:
+    """The recorded outputs of a scenario under its name mappings (None: every output, ``"*"``); ``mappings``
+    (component -> its mapping file's table) when read already."""
+    if mappings is None:
+        mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
     outputs = [_map_name(o, mappings) if not o.endswith(".*") and o != "*" else o for o in scenario.outputs]
     return None if outputs == ["*"] else outputs
 
@@ -476,7 +478,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     if step_timeout is not None:
         options = _replace(options, step_timeout=float(step_timeout))
     mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
-    outputs = scenario_outputs(scenario)
+    outputs = scenario_outputs(scenario, mappings)
     csv_path = out_dir / result_file_name(results_format)
     for other in RESULT_FORMATS:  # the folder holds one run: no results file of an earlier run beside ours
         if (out_dir / result_file_name(other)).is_file():  # (ours too: a run that fails early writes none)
@@ -499,7 +501,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "components": {n: {"fmu": str(c.path), "model": system.info(n).model_name, "guid": system.info(n).guid}
                        for n, c in system.components.items()},
         "replaced": dict(scenario.replace),
-        "mapping": {name: {"file": str(scenario.resolve(path)), "variables": _read_mapping(scenario.resolve(path))}
+        "mapping": {name: {"file": str(scenario.resolve(path)), "variables": mappings[name]}
                     for name, path in scenario.mapping.items()},
         "algorithm": options.algorithm,
         "order": list(options.order) if options.order else None,

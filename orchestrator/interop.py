@@ -300,13 +300,12 @@ def run_libcosim_isolated(ssp_path: PathLike, stop_time: float, step: Optional[f
         What :func:`run_libcosim` raises, and a child that ended without a result (its signal
         and the error lines of libcosim's log).
     """
+    import glob
     import multiprocessing
     import pickle
+    import shutil
     import signal
     import tempfile
-
-    import glob
-    import shutil
 
     extracted = os.path.join(tempfile.gettempdir(), "libcosim_*")  # libcosim's own unpacked FMUs
     before = set(glob.glob(extracted))

@@ -77,17 +77,12 @@ class CaseFile(pytest.File):
     def collect(self):
         from .regress_case import load_case
 
-        from .regress_case import CaseFileError
+        from .regress_case import claim_baseline
 
         baselines = self.config.getoption("airbearing_baselines")
         case = load_case(self.path, Path(baselines) if baselines else None)
         # two case files of one name in one baselines folder would write over each other's baseline
-        seen = getattr(self.config, "_airbearing_case_names", {})
-        key = (case.baseline_dir.resolve(), case.name)
-        if seen.get(key, self.path) != self.path:
-            raise CaseFileError(f"case files {seen[key]} and {self.path} would share the baseline "
-                                f"{case.baseline_paths[0]}; rename one")
-        seen[key] = self.path
+        claim_baseline(self.config._airbearing_case_names, case)
         item = CaseItem.from_parent(self, name=case.name, case=case)
         item.add_marker("airbearing_case")
         for marker in self.config.getini("airbearing_markers"):

@@ -466,14 +466,26 @@ def unique_cases(cases: Sequence[RegressionCase]) -> list[RegressionCase]:
     seen: dict[tuple[Path, str], Optional[Path]] = {}
     out = {}
     for case in cases:
-        path = case.path.resolve() if case.path is not None else None
-        key = (case.baseline_dir.resolve(), case.name)
-        if key in seen and seen[key] != path:
-            raise CaseFileError(f"case files {seen[key]} and {case.path} would share the baseline "
-                                f"{case.baseline_paths[0]}; rename one")
-        seen[key] = path
+        path = claim_baseline(seen, case)
         out[path or case.name] = case
     return list(out.values())
+
+
+def claim_baseline(seen: dict, case: RegressionCase) -> Optional[Path]:
+    """Record in ``seen`` that ``case``'s file writes its baseline; its resolved path.
+
+    Raises
+    ------
+    CaseFileError
+        If another case file of the same name already writes into the same baseline folder.
+    """
+    path = case.path.resolve() if case.path is not None else None
+    key = (case.baseline_dir.resolve(), case.name)
+    if key in seen and seen[key] != path:
+        raise CaseFileError(f"case files {seen[key]} and {case.path} would share the baseline "
+                            f"{case.baseline_paths[0]}; rename one")
+    seen[key] = path
+    return path
 
 
 def builtin_case_dir() -> Path:

@@ -351,7 +351,7 @@ def _check_connectors(path: Path, cel, name: str, source: str, info) -> None:
         if kind in _FMI_KINDS and kind != v.causality:
             raise SspError(f"{path}: component {name!r} declares connector {cname!r} as {kind}, but its FMU "
                            f"{source} has it as {v.causality}; correct the connector's kind")
-        types = [child.tag.split("}")[-1] for child in cn if child.tag.split("}")[-1] in _SSC_TYPES]
+        types = [tag for tag in (child.tag.split("}")[-1] for child in cn) if tag in _SSC_TYPES]
         if types and types[0] != v.type and (types[0], v.type) != ("Integer", "Enumeration"):
             raise SspError(f"{path}: component {name!r} declares connector {cname!r} as {types[0]}, but its FMU "
                            f"{source} has it as {v.type}; correct the connector's type")

@@ -589,11 +589,13 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     diffs = np.diff(rec.gyro, axis=0)
     diffs = diffs[np.all(np.isfinite(diffs), axis=1)]
     white = 1.4826 * np.median(np.abs(diffs), axis=0) / math.sqrt(2.0) if len(diffs) else np.full(3, math.inf)
-    turned = np.linalg.norm(theta, axis=1)  # NaN where a gyro sample is missing: no window
+    with np.errstate(over="ignore"):  # a corrupt reading of 1e200 rad/s: no window (the replay names it)
+        turned = np.linalg.norm(theta, axis=1)  # NaN where a gyro sample is missing: no window
     usable = (turned < max_angle) & (turned > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L))
     preds, changes = [], []
     for vec, reference in ((rec.acc, 1.0), (rec.mag, None)):  # the magnetometer against its median magnitude
-        norms = np.linalg.norm(vec, axis=1)
+        with np.errstate(over="ignore"):
+            norms = np.linalg.norm(vec, axis=1)
         if reference is None:
             reference = np.nanmedian(norms) if np.any(np.isfinite(norms)) else math.nan
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -908,8 +910,11 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     Raises
     ------
     RecordingError, BenchError, CosimError, ParameterError
-        After a replay that failed, ``summary.json`` says so (``status = failed``, ``error``);
-        the files an earlier run left in ``out_dir`` are removed first, so none is taken for this run's.
+        After a replay that failed, ``summary.json`` says so (``status = failed``, ``error``),
+        and the rows replayed before the failure are in ``results.csv`` (``rows`` and
+        ``last_time_s`` in the summary; the exception's ``rows_kept`` is ``(rows, path)``;
+        ``status = interrupted`` for a KeyboardInterrupt); the files an earlier run
+        left in ``out_dir`` are removed first, so none is taken for this run's.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -930,10 +935,17 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     h = timing["period_s"]
     n = len(rec)
 
-    def write_failed(exc: Exception) -> None:
-        failed = {"status": "failed", "error": str(exc), "recording": str(recording), "samples": n, "timing": timing,
+    def write_failed(exc: Exception, kept: Optional[dict] = None) -> None:
+        failed = {"status": "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+                  "error": str(exc) or type(exc).__name__, "recording": str(recording), "samples": n, "timing": timing,
                   "estimator": {k: v for k, v in params.items() if not k.startswith(("S_g_", "b_cal_"))},
                   "alignment": align_report, "versions": versions()}
+        if kept:  # the rows replayed before the failure, with the error columns over them
+            rows = len(kept["time"])
+            _write_results(out_dir / "results.csv", _bench_columns(kept, rec))
+            failed |= {"rows": rows, "last_time_s": float(kept["time"][-1]),
+                       "results_csv": str(out_dir / "results.csv")}
+            exc.rows_kept = (rows, out_dir / "results.csv")
         (out_dir / "summary.json").write_text(json.dumps(json_ready(failed), indent=2) + "\n")
 
     try:
@@ -945,17 +957,14 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     sim_options = SimulationOptions(stop_time=float(rec.time[0]) + (n - 1) * h, start_time=float(rec.time[0]),
                                     step=h, order=(SOURCES[options.source], "estimator"))
     prepared = time.perf_counter()
+    kept = _RowsKept()
     try:
-        result = simulate(system, sim_options, outputs=_recorded_outputs(options), observer=observer)
-    except AirbearingError as exc:
-        write_failed(exc)
+        result = simulate(system, sim_options, outputs=_recorded_outputs(options), observer=observer, sinks=(kept,))
+    except (AirbearingError, KeyboardInterrupt) as exc:  # (Ctrl-C too: the rows so far and the summary are kept)
+        write_failed(exc, kept.columns())
         raise
     replay_s = time.perf_counter() - prepared
-    columns = result.as_dict()
-    q_est = np.column_stack([columns[f"estimator.q_hat_{i}"] for i in range(1, 5)])
-    q_rec = ours_to_reference_quaternion(q_est, rec.frame, rec.quaternion)
-    for j, c in enumerate("wxyz"):
-        columns[f"bench.q_{c}"] = q_rec[:, j]
+    columns = _bench_columns(result.as_dict(), rec)
     summary: dict = {
         "status": "ok",
         "recording": str(recording),
@@ -990,13 +999,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "held_gyro_samples": int(result.final["estimator.held_gyro_samples"]),
     }
     if rec.q_ref is not None:
-        q_true = ours_to_reference_quaternion(rec.q_ref, rec.frame, rec.quaternion)
-        for j, c in enumerate("wxyz"):
-            columns[f"bench.q_ref_{c}"] = q_true[:, j]
-        total, heading, inclination = error_angles(q_rec, q_true)
-        columns["bench.err_total_deg"] = total * _DEG
-        columns["bench.err_heading_deg"] = heading * _DEG
-        columns["bench.err_inclination_deg"] = inclination * _DEG
+        q_rec = np.column_stack([columns[f"bench.q_{c}"] for c in "wxyz"])
+        q_true = np.column_stack([columns[f"bench.q_ref_{c}"] for c in "wxyz"])
         summary["accuracy"] = error_rmse(q_rec, q_true, rec.movement)
         summary["accuracy"]["over"] = "movement samples" if rec.movement is not None else "all samples"
         summary["accuracy"]["heading_offset_removed"] = False
@@ -1006,9 +1010,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         summary["magnetic_north_check"] = magnetic_north_check(rec)
     if "BROAD" in summary["format"]:
         summary["data_citation"] = BROAD_CITATION
-    names = list(columns)
-    with CsvWriter(out_dir / "results.csv", names) as writer:
-        writer.write_rows(np.column_stack([columns[c] for c in names]))
+    _write_results(out_dir / "results.csv", columns)
     made: list = []
     if plots:
         made = plot_bench(columns, out_dir)
@@ -1021,6 +1023,49 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     (out_dir / "summary.json").write_text(json.dumps(json_ready(summary), indent=2) + "\n")
     return BenchOutcome(summary, out_dir, columns, made)
 
+
+
+class _RowsKept:
+    """A sink of :func:`orchestrator.master.simulate`: the rows as the run goes, so that a failed replay keeps them."""
+
+    def __init__(self) -> None:
+        self._chunks: list = []
+
+    def add(self, columns) -> None:
+        self._chunks.append(dict(columns))
+
+    def columns(self) -> Optional[dict]:
+        """The rows given so far as columns (None if none was)."""
+        if not self._chunks:
+            return None
+        return {name: np.concatenate([c[name] for c in self._chunks]) for name in self._chunks[0]}
+
+
+def _bench_columns(columns: dict, rec: Recording) -> dict:
+    """The replay's columns with the bench's own: the estimate in the recording's convention (``bench.q_*``) and,
+    with a reference, the reference and the error angles (``bench.q_ref_*``, ``bench.err_*_deg``), over the rows
+    given (all of the recording's, or those replayed before a failure)."""
+    columns = dict(columns)
+    rows = len(columns["time"])
+    q_est = np.column_stack([columns[f"estimator.q_hat_{i}"] for i in range(1, 5)])
+    q_rec = ours_to_reference_quaternion(q_est, rec.frame, rec.quaternion)
+    for j, c in enumerate("wxyz"):
+        columns[f"bench.q_{c}"] = q_rec[:, j]
+    if rec.q_ref is not None:
+        q_true = ours_to_reference_quaternion(rec.q_ref[:rows], rec.frame, rec.quaternion)
+        for j, c in enumerate("wxyz"):
+            columns[f"bench.q_ref_{c}"] = q_true[:, j]
+        total, heading, inclination = error_angles(q_rec, q_true)
+        columns["bench.err_total_deg"] = total * _DEG
+        columns["bench.err_heading_deg"] = heading * _DEG
+        columns["bench.err_inclination_deg"] = inclination * _DEG
+    return columns
+
+
+def _write_results(path: Path, columns: dict) -> None:
+    names = list(columns)
+    with CsvWriter(path, names) as writer:
+        writer.write_rows(np.column_stack([columns[c] for c in names]))
 
 
 # -- plots ------------------------------------------------------------------------------------------

@@ -589,20 +589,38 @@ def cmd_bench(args) -> int:
     out = Path(args.out or f"out/bench-{Path(args.recording).stem}")
     bar: list = []  # (update, close), made at the first sample, when the number of samples is known
 
+    stops = _StopRequests()  # Ctrl-C stops the replay between samples, not inside the estimator FMU
+
     def progress(k: int, n: int, t: float) -> None:
         if k % 1000 == 0 or k == n:  # a bar update per sample would cost more than the bar shows
             if not bar:
                 bar.append(_progress_bar(n + 1, Path(args.recording).name, unit="sample"))
             bar[0][0](k, n, t)
+        if stops.signal is not None:
+            stops.check()
 
     try:
-        outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots,
-                            observer=progress)
+        with stops:
+            outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots,
+                                observer=progress)
     except BenchError as exc:
         if exc.parameter is not None and vars(args).get(exc.parameter) is not None:  # given on this command line
             raise InputError(f"--{exc.parameter.replace('_', '-')} {exc.value!r} is not allowed: it must be "
                              f"{exc.allowed}") from None
         raise
+    except (AirbearingError, KeyboardInterrupt) as exc:
+        kept = getattr(exc, "rows_kept", None)
+        if kept is None:
+            raise
+        if bar:
+            bar[0][1]()
+            bar.clear()
+        print(f"airbearing: error: {exc or 'interrupted'}", file=sys.stderr)
+        print(f"airbearing: the {kept[0]} rows replayed before it are in {kept[1]}; summary in "
+              f"{out / 'summary.json'}", file=sys.stderr)
+        if isinstance(exc, KeyboardInterrupt):
+            return 143 if "SIGTERM" in str(exc) else 130
+        return EXIT_FAILED
     finally:
         if bar:
             bar[0][1]()

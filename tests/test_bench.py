@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -640,6 +641,38 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert failed["estimator"]["tuning"] == "nope"
 
 
+
+def test_a_replay_that_fails_midway_keeps_its_rows(tmp_path, fmu_dir, player_and_estimator, capsys):
+    """A corrupt gyro reading (1e200 rad/s) at row 150 ends the replay there: the command says so in one
+    line each (the error, where the rows are), exits 1, and results.csv holds the 151 rows replayed before
+    it (the same numbers as a good run's over them, error columns included); summary.json says how many."""
+    from orchestrator.cli import main
+
+    rec = synthesize_recording(duration_s=4.0, still_s=2.0, sample_rate=50.0, seed=1)
+    good = write_recording_csv(tmp_path / "good.csv", rec)
+    gyro = rec.gyro.copy()
+    gyro[150, 0] = 1e200
+    bad = write_recording_csv(tmp_path / "bad.csv", dataclasses.replace(rec, gyro=gyro))
+    assert main(["bench", str(good), "--out", str(tmp_path / "g"), "--fmu-dir", str(fmu_dir), "--no-plots"]) == 0
+    capsys.readouterr()
+    assert main(["bench", str(bad), "--out", str(tmp_path / "b"), "--fmu-dir", str(fmu_dir), "--no-plots"]) == 1
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in err and "Warning" not in err
+    assert lines[0].startswith("airbearing: error: component 'estimator'") and "not finite" in lines[0]
+    assert lines[1] == (f"airbearing: the 151 rows replayed before it are in {tmp_path / 'b' / 'results.csv'}; "
+                        f"summary in {tmp_path / 'b' / 'summary.json'}")
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["rows"] == 151
+    assert summary["last_time_s"] == pytest.approx(3.0)
+    kept = np.genfromtxt(tmp_path / "b" / "results.csv", delimiter=",", names=True)
+    full = np.genfromtxt(tmp_path / "g" / "results.csv", delimiter=",", names=True)
+    assert kept.dtype.names == full.dtype.names and "bencherr_total_deg" in kept.dtype.names
+    assert len(kept) == 151
+    for name in kept.dtype.names:  # the rows before the corrupt sample are those of the good run
+        np.testing.assert_array_equal(kept[name][:150], full[name][:150])
+
+
 # -- which step a gyro sample drives (gyro_timing) -----------------------------------------------------
 def test_gyro_timing_end_is_the_start_convention_one_sample_later():
     """A recording whose gyro sample stamped t_k is the rate over (t_k-1, t_k] (the synthetic gyro
@@ -1070,3 +1103,51 @@ def test_an_option_the_measurement_does_not_use_is_not_reported_as_used(tmp_path
                       plots=False) for m in ("full", "heading")]
     assert (tmp_path / "full" / "results.csv").read_bytes() == (tmp_path / "heading" / "results.csv").read_bytes()
     assert runs[0].summary["estimator"]["mag_mode"] == "not used (accmag measurement; full given)"
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_stopped_bench_keeps_its_rows_and_says_so(tmp_path, fmu_dir, player_and_estimator, sig, code):
+    """Ctrl-C or SIGTERM during a replay stops it between samples (not inside the estimator FMU, which
+    would then be blamed), keeps the rows so far with their error columns, and says so; the summary
+    says it was interrupted."""
+    import signal
+    import subprocess
+    import sys
+    import threading
+
+    rec = write_recording_csv(tmp_path / "long.csv", synthesize_recording(duration_s=600.0, still_s=2.0,
+                                                                          sample_rate=50.0, seed=2))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "bench", str(rec), "--out", str(out),
+                             "--no-plots", "--fmu-dir", str(fmu_dir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    err: list = []
+    replaying = threading.Event()
+
+    def read_stderr() -> None:  # the progress bar (shown after a second of the replay) says it is under way
+        for chunk in iter(lambda: proc.stderr.read(1), ""):
+            err.append(chunk)
+            if chunk == "%":
+                replaying.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    try:
+        assert replaying.wait(120), "".join(err)
+        proc.send_signal(getattr(signal, sig))
+        proc.wait(120)
+        reader.join(30)
+    finally:
+        proc.kill()
+    stderr = "".join(err)
+    assert proc.returncode == code, stderr
+    lines = [line for line in stderr.replace("\r", "\n").splitlines() if line.startswith("airbearing:")]
+    assert lines[0] == f"airbearing: error: stopped by {'Ctrl-C' if sig == 'SIGINT' else 'SIGTERM'}", stderr
+    assert "fmi2" not in stderr and "Traceback" not in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    kept = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
+    assert 0 < len(kept) < 30001 and summary["rows"] == len(kept)
+    assert lines[1].startswith(f"airbearing: the {len(kept)} rows replayed before it are in")
+    assert summary["last_time_s"] == pytest.approx(kept["time"][-1])
+    assert "bencherr_total_deg" in kept.dtype.names

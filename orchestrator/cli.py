@@ -784,9 +784,12 @@ def cmd_compare(args) -> int:
     diffs = compare_runs(runs, signals or None)
     out = Path(args.out) if args.out else None
     print(f"reference: {runs[0].label} ({runs[0].path})")
-    from .compare import overlap
+    from .compare import overlap, unrelated
 
     for run in runs[1:]:
+        note = unrelated(runs[0], run)
+        if note:
+            print(f"note: {note}")
         t0, t1 = overlap(runs[0], run)
         if (run.time[0], run.time[-1]) != (runs[0].time[0], runs[0].time[-1]):
             print(f"note: {run.label} covers t = {run.time[0]:g} .. {run.time[-1]:g} s, the reference "

@@ -4,7 +4,10 @@ A run is a results folder of ours (``results.csv`` or ``results.parquet``), a re
 CSV file (ours or one written by ``cosim-libcosim``: ``time`` first, ``component.variable``
 headers) or a results Parquet file, all read the same way. Runs are compared on the first run's time grid: a signal of another run is
 taken at the same time stamps (to 1e-9 s); where another run's grid differs, its values
-are linearly interpolated and the table says so.
+are linearly interpolated and the table says so. Runs of different spans are compared over
+their overlap (noted); runs whose ``summary.json`` says they are not of the same thing (a bench
+replay beside a simulation, replays of two recordings: :func:`unrelated`) are compared too, with
+a note that their signals share names, not meaning.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from fmus.errors import AirbearingError
 
 from .results import ResultsFileError, find_results, read_results
 
-__all__ = ["Run", "load_run", "Difference", "compare_runs", "DEFAULT_GROUPS", "plot_overlays", "CompareError"]
+__all__ = ["Run", "load_run", "unrelated", "Difference", "compare_runs", "DEFAULT_GROUPS", "plot_overlays", "CompareError"]
 
 
 class CompareError(AirbearingError, ValueError):
@@ -42,6 +45,7 @@ class Run:
     label: str
     path: Path
     columns: dict
+    origin: Optional[str] = None  # what the run was, from its summary.json (:func:`unrelated`)
 
     @property
     def time(self) -> np.ndarray:
@@ -72,7 +76,37 @@ def load_run(path: Path | str, label: Optional[str] = None) -> Run:
         k = int(back[0]) + 1
         raise CompareError(f"{csv}: time does not increase at data row {k + 1} (t = {t[k]:.9g} s after "
                            f"{t[k - 1]:.9g} s); a run's rows come in time order")
-    return Run(label or (path.name if path.is_dir() else path.stem), csv, columns)
+    return Run(label or (path.name if path.is_dir() else path.stem), csv, columns, _origin(csv.parent / "summary.json"))
+
+
+def _origin(summary_path: Path) -> Optional[str]:
+    """What a run of ours was, from the ``summary.json`` beside its results: ``bench replay of <recording>``
+    or ``simulation of <components>``; None without a readable summary (another tool's file)."""
+    import json
+
+    try:
+        summary = json.loads(summary_path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(summary, dict):
+        return None
+    if isinstance(summary.get("recording"), str):
+        return f"bench replay of {Path(summary['recording']).name}"
+    if isinstance(summary.get("components"), dict) and summary["components"]:
+        return f"simulation of {', '.join(sorted(summary['components']))}"
+    return None
+
+
+def unrelated(reference: Run, run: Run) -> Optional[str]:
+    """A note when the two runs' summaries say they are not of the same thing (a bench replay beside a
+    simulation, replays of two recordings); None when they are, or when a run has no summary."""
+    if reference.origin is None or run.origin is None or reference.origin == run.origin:
+        return None
+    kinds = {o.split(" of ")[0] for o in (reference.origin, run.origin)}
+    if kinds == {"simulation"}:  # other components (a replaced FMU): the comparison is what it is for
+        return None
+    return (f"{run.label} is a {run.origin}, the reference {reference.label} a {reference.origin}: the signals "
+            "share names, not meaning")
 
 
 def overlap(reference: Run, run: Run) -> tuple[float, float]:

@@ -45,6 +45,36 @@ def test_compare_two_runs_that_differ_in_one_parameter(run, tmp_path):
                                                                        "compare_rates.png"]
 
 
+def test_compare_notes_runs_that_are_not_of_the_same_thing(run, tmp_path):
+    """A bench replay beside a closed-loop simulation share signal names (estimator.q_hat_1, ...) but not their
+    meaning; replays of two recordings neither: compare says so (from the runs' summary.json) and still
+    compares. Two simulations of the same components, one parameter apart, get no such note; nor do files
+    without a summary (another tool's)."""
+    def write(folder: Path, summary: dict) -> Path:
+        folder.mkdir()
+        (folder / "results.csv").write_text("time,estimator.q_hat_1\n0,1\n0.05,0.5\n")
+        (folder / "summary.json").write_text(json.dumps(summary))
+        return folder
+
+    sim = write(tmp_path / "sim", {"scenario": "chapter6", "components": {"plant": {}, "estimator": {}}})
+    sim2 = write(tmp_path / "sim2", {"scenario": "other", "components": {"plant": {}, "estimator": {}}})
+    bench = write(tmp_path / "bench", {"recording": "/data/trial_01.csv", "status": "ok"})
+    bench2 = write(tmp_path / "bench2", {"recording": "/data/trial_02.csv", "status": "ok"})
+    code, out, err = run("compare", str(sim), str(bench))
+    assert code == 0, err
+    assert ("note: bench is a bench replay of trial_01.csv, the reference sim a simulation of estimator, plant: "
+            "the signals share names, not meaning") in out
+    assert "estimator.q_hat_1" in out
+    code, out, _ = run("compare", str(bench), str(bench2))
+    assert code == 0 and "note: bench2 is a bench replay of trial_02.csv, the reference bench a bench replay of " \
+        "trial_01.csv" in out
+    for pair in ((sim, sim2), (bench, bench)):
+        code, out, _ = run("compare", *map(str, pair))
+        assert code == 0 and "note:" not in out
+    (bench / "summary.json").unlink()
+    code, out, _ = run("compare", str(sim), str(bench))
+    assert code == 0 and "note:" not in out
+
 def test_compare_refuses_a_missing_run(run, tmp_path):
     code, out, err = run("compare", str(tmp_path / "nothing"), str(tmp_path / "nothing2"))
     assert code == 1 and "is neither a results folder" in err and err.count("\n") == 1

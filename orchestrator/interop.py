@@ -132,6 +132,45 @@ def _last_error() -> str:
         return "(no message)"
 
 
+def _refused_component(ssp: Path, components: list, log_level) -> Optional[tuple[str, str, list[str]]]:
+    """The first ``(name, source, errors)`` of an SSP archive's components that libcosim cannot load alone
+    (each FMU unpacked and given to ``cosim_local_slave_create``; ``errors``: the error lines its FMI
+    Library logged for it, which libcosim passes on at its ``info`` level only; ``log_level``, the level
+    to return to): libcosim's error for the whole file names none."""
+    import tempfile
+    import zipfile
+
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    with tempfile.TemporaryDirectory(prefix="airbearing_probe_") as tmp, zipfile.ZipFile(ssp) as archive:
+        for i, (name, source) in enumerate(components):
+            fmu = Path(tmp) / str(i) / Path(source).name
+            fmu.parent.mkdir()
+            fmu.write_bytes(archive.read(source))
+            log = Path(tmp) / f"{i}.log"
+            sys.stdout.flush()
+            sys.stderr.flush()
+            saved = os.dup(1), os.dup(2)  # libcosim's console log: this probe's lines apart
+            try:
+                with open(log, "w") as handle:
+                    os.dup2(handle.fileno(), 1)
+                    os.dup2(handle.fileno(), 2)
+                    log_output_level(CosimLogLevel.INFO)
+                    slave = CosimLocalSlave(str(fmu), name or f"component{i}")
+                    loaded = bool(slave.ptr())
+                    del slave
+            finally:
+                log_output_level(log_level)
+                for fd, copy in zip((1, 2), saved):
+                    os.dup2(copy, fd)
+                    os.close(copy)
+            if not loaded:
+                errors = [line.split("]", 1)[-1].strip() for line in _log_errors(log.read_text(errors="replace"))]
+                return name, source, list(dict.fromkeys(e for e in errors if e))
+    return None
+
+
 def _step_ns_of(ssp: Path) -> Optional[int]:
     """The ``osp:FixedStepAlgorithm baseStepSize`` of an SSP, converted as libcosim does (truncation)."""
 
@@ -187,10 +226,11 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step: Optional[float] = N
     if step is not None and not (math.isfinite(step) and 1e-9 <= step <= stop_time):
         raise LibcosimError(f"step {step!r} s must be a finite number of seconds from 1 ns to the stop time "
                             f"{stop_time:g} s")
+    components: list = []
     if path.is_file():
         from .ssp import check_ssp_sources
 
-        check_ssp_sources(path)  # libcosim would load a source outside the archive
+        components = check_ssp_sources(path)  # libcosim would load a source outside the archive
     step_ns = int(round(step * NS_PER_S)) if step is not None else _step_ns_of(path)
     if step_ns is None or step_ns <= 0:
         raise LibcosimError(f"{path} has no osp:FixedStepAlgorithm baseStepSize and no step was given")
@@ -198,7 +238,14 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step: Optional[float] = N
         execution = (CosimExecution.from_ssp_file(str(path)) if step is None
                      else CosimExecution.from_ssp_file(str(path), step_size=step_ns))
     except AssertionError as exc:
-        raise LibcosimError(f"libcosim cannot load {path}: {_last_error()}") from exc
+        reason = _last_error()
+        refused = _refused_component(path, components, CosimLogLevel[log_level.upper()])
+        if refused is None:
+            raise LibcosimError(f"libcosim cannot load {path}: {reason}") from exc
+        name, source, errors = refused
+        said = "; ".join(errors[:3]) + (f" (and {len(errors) - 3} more)" if len(errors) > 3 else "")
+        raise LibcosimError(f"libcosim cannot load {path}: its FMI Library refuses component {name!r} ({source})"
+                            + (f": {said}" if said else "")) from exc
     start_ns = int(execution.status().current_time)
     stop_ns = int(round(stop_time * NS_PER_S))
     n_steps = (stop_ns - start_ns) // step_ns

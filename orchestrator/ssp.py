@@ -256,8 +256,8 @@ def _parameters(pset: ET.Element, where: str) -> dict:
     return out
 
 
-def check_ssp_sources(path: Union[str, Path]) -> list[str]:
-    """The component sources of an ``.ssp`` archive, each checked to be a member of it.
+def check_ssp_sources(path: Union[str, Path]) -> list[tuple[str, str]]:
+    """The components of an ``.ssp`` archive as ``(name, source)``, each source checked to be a member of it.
 
     For a host that opens the SSP itself (libcosim): refuses absolute paths, ``..`` and
     sources the archive does not hold, as :func:`read_ssp` does.
@@ -284,7 +284,7 @@ def check_ssp_sources(path: Union[str, Path]) -> list[str]:
                 or norm not in members):
             raise SspError(f"{path}: component {cel.get('name')!r} has source {source!r}, which is not a file inside "
                            "the SSP; only FMUs inside the archive are loaded")
-        sources.append(norm)
+        sources.append((cel.get("name") or "", norm))
     return sources
 
 

@@ -164,3 +164,28 @@ def test_an_fmu_failing_its_initialisation_in_libcosim_is_one_line_not_an_abort(
     assert err[-1].startswith(f"airbearing: error: libcosim was killed by SIGABRT running {ssp}: ")
     assert "controller: initialisation failed: parameter k_db = -1.0 is not allowed" in err[-1]
     assert not (tmp_path / "out" / "results.csv").exists()
+
+
+def test_an_fmu_that_libcosim_refuses_to_load_is_named_with_its_reason(tmp_path, capsys):
+    """libcosim's error for an SSP it cannot load names no FMU ("Bad file: Releasing allocated library
+    resources"): the command probes each component alone and names the one refused, with what libcosim's
+    FMI Library found wrong (the Reference Feedthrough.fmu: dependenciesKind lists one item for two
+    dependencies); the other component (VanDerPol.fmu, which libcosim loads) is not blamed."""
+    from orchestrator.cli import main
+    from orchestrator.master import SimulationOptions, System
+    from orchestrator.ssp import write_ssp
+
+    reference = Path(__file__).resolve().parents[2] / "shared" / "data" / "reference-fmus"
+    if not (reference / "Feedthrough.fmu").is_file():
+        pytest.skip("the Modelica Reference FMUs are not at hand")
+    system = System()
+    system.add_component("vdp", reference / "VanDerPol.fmu")
+    system.add_component("ft", reference / "Feedthrough.fmu")
+    ssp = write_ssp(system, tmp_path / "ft.ssp", SimulationOptions(stop_time=1.0, step=0.1), name="ft")
+    capsys.readouterr()
+    assert main(["cosim-libcosim", str(ssp), "--stop-time", "1", "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"airbearing: error: libcosim cannot load {ssp}: its FMI Library refuses component "
+                             "'ft' (resources/Feedthrough.fmu): ")
+    assert "'dependencies' and 'dependenciesKind'" in err[0] and "vdp" not in err[0]

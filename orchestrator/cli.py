@@ -23,7 +23,9 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 class UsageError(AirbearingError, ValueError):
-    """The command line itself is wrong (a malformed option): exit status 2, as argparse's."""
+    """The command line itself is wrong (a malformed option, or an option's value that is not allowed on its
+    own: a negative timeout, an unknown preset): exit status 2, as argparse's for a bad choice. A file the
+    command line names that cannot be used, or input whose content is wrong, is an :class:`InputError` (1)."""
 
 
 class InputError(AirbearingError, ValueError):
@@ -168,7 +170,7 @@ def cmd_simulate(args) -> int:
     scenario = _load(args)
     out = _out_folder(args.out or Path(f"out/{scenario.name}"))
     if args.step_timeout is not None and not (args.step_timeout > 0 and math.isfinite(args.step_timeout)):
-        raise InputError(f"--step-timeout {args.step_timeout!r} must be a positive number of seconds")
+        raise UsageError(f"--step-timeout {args.step_timeout!r} must be a positive number of seconds")
     steps = (scenario.stop_time - scenario.start_time) / scenario.step
     n_steps = int(round(steps)) if math.isfinite(steps) and steps < 2**53 else 0  # (refused when the run is built)
     update, close = _progress_bar(n_steps + 1, scenario.name)
@@ -480,7 +482,7 @@ def cmd_trade_study(args) -> int:
     from .trade_study import run_trade_study
 
     if args.seeds < 1:
-        raise InputError(f"--seeds {args.seeds}: at least 1 seed is needed")
+        raise UsageError(f"--seeds {args.seeds}: at least 1 seed is needed")
     doc = run_trade_study(_out_folder(args.out), seeds=args.seeds, fmu_dir=args.fmu_dir,
                           log=lambda line: print(line, file=sys.stderr))
     print(f"{'law':12s} {'tuning':28s} {'manoeuvre':9s} {'settling s':>10s} {'RMS deg':>8s} {'max deg':>8s} "
@@ -605,7 +607,7 @@ def cmd_bench(args) -> int:
                                 observer=progress)
     except BenchError as exc:
         if exc.parameter is not None and vars(args).get(exc.parameter) is not None:  # given on this command line
-            raise InputError(f"--{exc.parameter.replace('_', '-')} {exc.value!r} is not allowed: it must be "
+            raise UsageError(f"--{exc.parameter.replace('_', '-')} {exc.value!r} is not allowed: it must be "
                              f"{exc.allowed}") from None
         raise
     except (AirbearingError, KeyboardInterrupt) as exc:

@@ -208,7 +208,7 @@ CASES = [
     ("cli-format-unknown", ["simulate", "--format", "xlsx"], None, 2, r"argument --format: invalid choice: 'xlsx'"),
     ("cli-format-empty", ["simulate", "--format", ""], None, 2, r"argument --format: invalid choice: ''"),
     ("cli-no-subcommand", [], None, 2, r"required: command|the following arguments are required"),
-    ("cli-step-timeout-negative", ["simulate", "--step-timeout", "-1", "--fmu-dir", "{fmus}"], None, 1,
+    ("cli-step-timeout-negative", ["simulate", "--step-timeout", "-1", "--fmu-dir", "{fmus}"], None, 2,
      r"--step-timeout -1.0 must be a positive number"),
     # -- --set values ---------------------------------------------------------------------------------
     ("set-no-equals", ["simulate", "--set", "plant.J_xx"], None, 2, r"--set 'plant.J_xx' must be written NAME=VALUE"),
@@ -358,7 +358,7 @@ CASES = [
     ("bench-folder", ["bench", "{tmp}", "--out", "{tmp}/o"], None, 1, r"is a folder, not a file"),
     ("bench-option-out-of-range", ["bench", "{tmp}/rec.csv", "--mag-dev-weight", "-1", "--out", "{tmp}/o",
                                    "--fmu-dir", "{fmus}", "--no-plots"],
-     lambda t: _recording_variant(t / "rec.csv", lambda s: s), 1,
+     lambda t: _recording_variant(t / "rec.csv", lambda s: s), 2,
      r"error: --mag-dev-weight -1.0 is not allowed: it must be a finite number >= 0"),
     ("bench-out-is-a-file", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/rec.csv"],
      lambda t: _recording_variant(t / "rec.csv", lambda s: s), 1, r"--out .*rec.csv is a file; --out names a folder"),

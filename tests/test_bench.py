@@ -633,7 +633,7 @@ def test_cli_bench(tmp_path, fmu_dir, player_and_estimator, capsys):
     assert summary["status"] == "ok"
     # a run that fails in the same folder: nothing of the earlier run is left to be taken for its results
     assert main(["bench", str(slow), "--out", str(tmp_path / "o4"), "--fmu-dir", str(fmu_dir), "--no-plots",
-                 "--tuning", "nope"]) == 1
+                 "--tuning", "nope"]) == 2
     assert "error: --tuning 'nope' is not allowed: it must be one of document" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "o4").iterdir()) == ["summary.json"]
     failed = json.loads((tmp_path / "o4" / "summary.json").read_text())

@@ -142,7 +142,7 @@ def test_cli_trade_study_refuses_no_seeds_in_one_line(tmp_path, capsys):
 
     code = main(["trade-study", "--seeds", "0", "--out", str(tmp_path)])
     err = capsys.readouterr().err
-    assert code == 1 and err == "airbearing: error: --seeds 0: at least 1 seed is needed\n"
+    assert code == 2 and err == "airbearing: error: --seeds 0: at least 1 seed is needed\n"
 
 
 def test_cli_simulate_a_law_scenario_records_gas_in_the_summary(built_fmus, fmu_dir, tmp_path, capsys):

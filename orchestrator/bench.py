@@ -919,6 +919,11 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise BenchError(f"{out_dir} is a file: the bench writes its results into a folder; name a folder")
+    for name in BENCH_OUTPUTS:  # the recording itself must not be one of the files the bench replaces
+        if (out_dir / name).exists() and Path(recording).exists() and (out_dir / name).resolve() == \
+                Path(recording).resolve():
+            raise BenchError(f"the recording {recording} is {out_dir / name}, a file the bench writes in {out_dir}: "
+                             "give another --out (or rename the recording)")
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in BENCH_OUTPUTS:  # the folder holds one run: nothing of an earlier one beside ours
         (out_dir / name).unlink(missing_ok=True)
@@ -999,9 +1004,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         "held_gyro_samples": int(result.final["estimator.held_gyro_samples"]),
     }
     if rec.q_ref is not None:
-        q_rec = np.column_stack([columns[f"bench.q_{c}"] for c in "wxyz"])
-        q_true = np.column_stack([columns[f"bench.q_ref_{c}"] for c in "wxyz"])
-        summary["accuracy"] = error_rmse(q_rec, q_true, rec.movement)
+        q_est, q_true = _body_to_reference(columns, rec)
+        summary["accuracy"] = error_rmse(q_est, q_true, rec.movement)
         summary["accuracy"]["over"] = "movement samples" if rec.movement is not None else "all samples"
         summary["accuracy"]["heading_offset_removed"] = False
         if not summary["accuracy"].get("samples"):
@@ -1055,11 +1059,21 @@ def _bench_columns(columns: dict, rec: Recording) -> dict:
         q_true = ours_to_reference_quaternion(rec.q_ref[:rows], rec.frame, rec.quaternion)
         for j, c in enumerate("wxyz"):
             columns[f"bench.q_ref_{c}"] = q_true[:, j]
-        total, heading, inclination = error_angles(q_rec, q_true)
+        total, heading, inclination = error_angles(*_body_to_reference(columns, rec))
         columns["bench.err_total_deg"] = total * _DEG
         columns["bench.err_heading_deg"] = heading * _DEG
         columns["bench.err_inclination_deg"] = inclination * _DEG
     return columns
+
+
+def _body_to_reference(columns: dict, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """The estimate and the reference over the rows of ``columns`` as body -> reference quaternions in the
+    recording's frame, what :func:`error_angles` splits into heading and inclination (the reference's
+    vertical); a ``reference-to-body`` recording's own quaternions are the inverses of these."""
+    rows = len(columns["time"])
+    q_est = np.column_stack([columns[f"estimator.q_hat_{i}"] for i in range(1, 5)])
+    return (ours_to_reference_quaternion(q_est, rec.frame, "body-to-reference"),
+            ours_to_reference_quaternion(rec.q_ref[:rows], rec.frame, "body-to-reference"))
 
 
 def _write_results(path: Path, columns: dict) -> None:

@@ -1151,3 +1151,24 @@ def test_a_stopped_bench_keeps_its_rows_and_says_so(tmp_path, fmu_dir, player_an
     assert lines[1].startswith(f"airbearing: the {len(kept)} rows replayed before it are in")
     assert summary["last_time_s"] == pytest.approx(kept["time"][-1])
     assert "bencherr_total_deg" in kept.dtype.names
+
+
+def test_the_error_split_does_not_depend_on_the_recordings_quaternion_convention(tmp_path, fmu_dir,
+                                                                                 player_and_estimator):
+    """The same recording written with its reference as body -> reference and as reference -> body quaternions
+    gives the same total, heading and inclination errors (they are split about the reference's vertical; the
+    reference -> body form was split in the body frame: 0.229 / 0.177 / 0.145 deg instead of 0.229 / 0.227 /
+    0.025 on a user's recording), per sample and as RMSE; the bench.q columns stay in each file's convention."""
+    rec = synthesize_recording(duration_s=6.0, still_s=2.0, sample_rate=50.0, seed=5)
+    a = write_recording_csv(tmp_path / "b2r.csv", rec)
+    b = write_recording_csv(tmp_path / "r2b.csv", dataclasses.replace(rec, quaternion="reference-to-body"))
+    out_a = run_bench(a, tmp_path / "a", BenchOptions(), fmu_dir=fmu_dir, plots=False)
+    out_b = run_bench(b, tmp_path / "b", BenchOptions(), fmu_dir=fmu_dir, plots=False)
+    for key in ("total_rmse_deg", "heading_rmse_deg", "inclination_rmse_deg"):
+        assert out_b.summary["accuracy"][key] == pytest.approx(out_a.summary["accuracy"][key], rel=1e-12, abs=1e-12)
+    for key in ("bench.err_total_deg", "bench.err_heading_deg", "bench.err_inclination_deg"):
+        np.testing.assert_allclose(out_b.columns[key], out_a.columns[key], rtol=1e-9, atol=1e-9)
+    assert out_a.summary["accuracy"]["heading_rmse_deg"] != pytest.approx(
+        out_a.summary["accuracy"]["inclination_rmse_deg"])
+    # each file's own convention in its bench.q columns: the vector parts of one are those of the other negated
+    np.testing.assert_allclose(out_b.columns["bench.q_x"], -out_a.columns["bench.q_x"], atol=1e-12)

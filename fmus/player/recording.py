@@ -408,14 +408,19 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
             _check_convention(frame, quaternion)
         except RecordingError as exc:
             raise RecordingError(f"{path}: {exc}") from None
+    timing = meta.get("gyro_timing")
+    if timing is not None and str(timing).strip() not in ("start", "end"):
+        raise RecordingError(f"{path}: gyro_timing is {timing!r}: it is start (the sample stamped t is the rate "
+                             "over [t, t + h)) or end (over (t - h, t]), in lower case")
     mag_ref = None
     if "mag_reference" in meta:
         try:
             v = [float(x) for x in meta["mag_reference"].split(",")]
         except ValueError:
             v = []
-        if len(v) != 3:
-            raise RecordingError(f"{path}: mag_reference must be three numbers 'x, y, z'")
+        if len(v) != 3 or not all(np.isfinite(v)) or not any(v):
+            raise RecordingError(f"{path}: mag_reference is {meta['mag_reference']!r}: it must be three finite "
+                                 "numbers 'x, y, z', not all zero (the reference field in the frame and mag_unit)")
         mag_ref = tuple(units["mag_unit"] * a for a in _ned_from(frame, v))
     movement = None
     if "movement" in columns:
@@ -452,6 +457,10 @@ def write_recording_csv(path: Union[str, Path], rec: Recording, source: Optional
         m = rec.mag_reference_nT  # NED
         v = (m[1], m[0], -m[2]) if rec.frame == "ENU" else m
         lines.append("# mag_reference: " + ", ".join(repr(float(a)) for a in v))
+    timing = (rec.meta or {}).get("gyro_timing") or ("end" if "BROAD" in str((rec.meta or {}).get("format", ""))
+                                                     else None)
+    if timing in ("start", "end"):  # what a sample means goes with it (a BROAD trial's is end)
+        lines.append(f"# gyro_timing: {timing}")
     lines.append(f"# source: {source if source is not None else rec.source}")
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write("\n".join(lines) + "\n" + ",".join(columns) + "\n")

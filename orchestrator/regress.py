@@ -572,6 +572,20 @@ def _unmatched(case: RegressionCase, run: CaseRun) -> Optional[str]:
             if w is not None and (w[1] < t0 or w[0] > t1):
                 return (f"{what} = [{w[0]:g}, {w[1]:g}] s holds no row of the run ({t0:g} .. {t1:g} s): it would "
                         "compare nothing; give a window inside the run")
+        for col in run.signals:  # a window inside the run may still fall between the compared rows
+            if col == "time":
+                continue
+            rule = case.signal_rule(col)
+            if rule.window is not None:
+                compared = t[::rule.every]
+                if not np.any((compared >= rule.window[0]) & (compared <= rule.window[1])):
+                    return (f"signal {col}: its window [{rule.window[0]:g}, {rule.window[1]:g}] s holds none of the "
+                            f"rows compared (every {rule.every}th: t = {compared[0]:g}, "
+                            f"{compared[1] if len(compared) > 1 else compared[0]:g}, ... s): it would compare "
+                            "nothing; widen the window or compare more rows (a smaller every)")
+    if not run.metrics and len(run.signals) <= 1:
+        return ("the case compares no metric and no signal (metrics.compare and signals.compare select nothing, "
+                "or ignore drops all): it could never fail; name what it checks")
     return None
 
 
@@ -781,6 +795,14 @@ def format_table(reports: Iterable[CaseReport], failures_only: bool = False) -> 
     return "\n".join([line(header), line(tuple("-" * w for w in widths))] + [line(r) for r in rows])
 
 
+def _xml_text(text: str) -> str:
+    """``text`` with the characters XML 1.0 does not allow (controls but tab and newline, lone surrogates,
+    U+FFFE/U+FFFF) written as ``\\xNN`` / ``\\uNNNN``, so that a CI server can read the report."""
+    return "".join(c if c in "\t\n\r" or ("\x20" <= c <= "\ud7ff") or ("\ue000" <= c <= "\ufffd")
+                   or c >= "\U00010000" else (f"\\x{ord(c):02x}" if ord(c) < 256 else f"\\u{ord(c):04x}")
+                   for c in text)
+
+
 def junit_xml(reports: Sequence[CaseReport], suite: str = "airbearing.regress") -> str:
     """A JUnit XML report: one ``testcase`` per case, failing checks in its ``failure``.
 
@@ -790,16 +812,17 @@ def junit_xml(reports: Sequence[CaseReport], suite: str = "airbearing.regress") 
     failures = sum(1 for r in reports if r.error is None and not r.passed)
     errors = sum(1 for r in reports if r.error is not None)
     total = sum(r.wall_time_s for r in reports)
+    clean = _xml_text  # a foreign FMU's String or a file's name may hold characters XML 1.0 has no place for
     root = ET.Element("testsuites", {"name": suite, "tests": str(len(reports)), "failures": str(failures),
                                      "errors": str(errors), "time": f"{total:.3f}"})
     ts = ET.SubElement(root, "testsuite", {"name": suite, "tests": str(len(reports)), "failures": str(failures),
                                            "errors": str(errors), "skipped": "0", "time": f"{total:.3f}"})
     for rep in reports:
-        attrs = {"classname": suite, "name": rep.case.name, "time": f"{rep.wall_time_s:.3f}"}
+        attrs = {"classname": suite, "name": clean(rep.case.name), "time": f"{rep.wall_time_s:.3f}"}
         if rep.case.path is not None:
-            attrs["file"] = str(rep.case.path)
+            attrs["file"] = clean(str(rep.case.path))
         tc = ET.SubElement(ts, "testcase", attrs)
-        lines = failure_lines(rep)
+        lines = [clean(line) for line in failure_lines(rep)]
         if rep.error is not None:
             el = ET.SubElement(tc, "error", {"message": lines[0], "type": "RegressionError"})
             el.text = "\n".join(lines)

@@ -440,3 +440,29 @@ def test_regress_and_run_scenario_take_what_a_caller_would_pass(lab, built_fmus,
     assert outcome.error is None and (tmp_path / "run" / "results.csv").is_file()
     with pytest.raises(TypeError, match=r"run_scenario needs a Scenario .* not int"):
         run_scenario(5, tmp_path / "run")
+
+
+@pytest.mark.integration
+def test_a_case_that_compares_nothing_is_an_error_not_a_silent_pass(lab, built_fmus, fmu_dir, capsys):
+    """A window inside the run that falls between the compared rows (every 20th of a 20-Hz run: t = 0, 1, 2 s;
+    window [1.1, 1.9]) compared no row and passed after the physics changed; so did a case whose compare
+    lists select nothing. Both are now refused, naming the fix; the JUnit report of such a run is valid XML
+    even when a case's lines hold control characters."""
+    import xml.etree.ElementTree as ET
+
+    case_file = lab / "cases" / "regress_short.toml"
+    for text, says in (('[metrics]\ncompare = []\n[signals]\nevery = 20\nwindow = [1.1, 1.9]\n',
+                        "its window [1.1, 1.9] s holds none of the rows compared (every 20th: t = 0, 1, ... s)"),
+                       ('[metrics]\ncompare = []\n[signals]\ncompare = []\n',
+                        "the case compares no metric and no signal")):
+        _write(case_file, 'scenario = "../scenarios/short.toml"\n' + text)
+        assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 1
+        out = capsys.readouterr().out
+        assert says in out, out
+        assert not (lab / "cases" / "short.json").exists()
+    from orchestrator.regress import CaseReport, junit_xml, select_cases
+
+    case = select_cases([str(case_file)])[0]
+    text = junit_xml([CaseReport(case, error="the run failed: FMU says: bad\x01chars\x1b[31m")])
+    root = ET.fromstring(text.split("\n", 1)[1])
+    assert root.find("testsuite/testcase/error").get("message").endswith("bad\\x01chars\\x1b[31m")

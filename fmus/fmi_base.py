@@ -31,14 +31,25 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-__all__ = ["ComponentSlave", "UNIT_DEFINITIONS"]
+__all__ = ["ComponentSlave", "UNIT_DEFINITIONS", "FmiUsageError"]
 
 # pythonfmu 0.7's handle_py_exception releases its references to the slave class, the
 # instance and its log queue, and the instance's destructor releases them once more: one
 # release too many per exception, which frees live objects and later crashes the host in
-# the garbage collector. Each exception that leaves a slave therefore leaves one extra
-# reference to each of the three here (a small, deliberate leak per failure).
+# the garbage collector. Under pythonfmu's binary (``runtime="pythonfmu"`` builds, kept for
+# comparisons) each exception that leaves a slave therefore leaves one extra reference to
+# each of the three here (a small, deliberate leak per failure). The project's own runtime
+# (fmus/runtime) releases nothing twice and marks its instances (``_airbearing_runtime``):
+# nothing is kept for them, so a host that sees many failures does not grow.
 _RELEASED_BY_PYTHONFMU: list = []
+
+
+class FmiUsageError(ValueError):
+    """A call FMI 2.0 does not allow on a variable (an output set; a fixed parameter set after
+    ``fmi2ExitInitializationMode``; a value reference of no variable): ``fmi2Error`` with this
+    message, and the project's runtime leaves the instance in its state (``keeps_fmu_state``)."""
+
+    keeps_fmu_state = True
 
 _DEG = 180.0 / math.pi
 
@@ -71,6 +82,7 @@ class ComponentSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self._unit_of: dict[str, str] = {}  # variable name -> unit (pythonfmu 0.7 has no unit field)
         self._depends_on: dict[str, Optional[tuple]] = {}  # output name -> inputs it depends on (None: all)
+        self.__dict__["_stepping"] = False  # after fmi2ExitInitializationMode (a saved FMU state holds it too)
 
     # -- declaration ---------------------------------------------------------------
     def _declare(self, var, unit: Optional[str]) -> None:
@@ -146,6 +158,23 @@ class ComponentSlave(Fmi2Slave):
         except Exception as exc:
             self._report(exc, "initialisation")
             raise
+        self.__dict__["_stepping"] = True  # fixed parameters can no longer be set (_check_settable)
+
+    def _check_settable(self, vrs, fn: str) -> None:
+        """FMI 2.0 (section 2.2.7): an output is never set, a fixed parameter only before
+        ``fmi2ExitInitializationMode`` (the core is built from it there; a later value would be
+        read back but not used); a value reference must name a variable of this FMU."""
+        stepping = self.__dict__.get("_stepping", False)
+        model = type(self).__name__
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                raise FmiUsageError(f"{fn}: value reference {vr} is not a variable of {model}")
+            if var.causality == Fmi2Causality.output:
+                raise FmiUsageError(f"{fn}: {var.name} is an output of {model}; it cannot be set")
+            if stepping and var.causality != Fmi2Causality.input and var.variability != Fmi2Variability.tunable:
+                raise FmiUsageError(f"{fn}: {var.name} is a fixed parameter of {model}: set it before "
+                                    "fmi2ExitInitializationMode (after fmi2Reset to change it for a new run)")
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         try:
@@ -165,15 +194,21 @@ class ComponentSlave(Fmi2Slave):
         if tables is None:
             real = {vr: v.name for vr, v in self.vars.items() if isinstance(v, Real)}
             integer = {vr: v.name for vr, v in self.vars.items() if isinstance(v, Integer)}
-            tables = (real, {}, {}, integer, {})
+            tables = (real, {}, {}, integer, {}, {})  # the last: the Real setters before initialisation
             self.__dict__["_vr_tables"] = tables
         return tables
 
     def get_real(self, vrs: list[int]) -> list[float]:
-        return self._get(vrs, 0, float) or super().get_real(vrs)  # pythonfmu raises for a non-Real
+        return self._get(vrs, 0, float) or self._get_checked(vrs, super().get_real, "fmi2GetReal")  # (non-Real: raises)
 
     def get_integer(self, vrs: list[int]) -> list[int]:
-        return self._get(vrs, 3, int) or super().get_integer(vrs)  # pythonfmu raises for a non-Integer
+        return self._get(vrs, 3, int) or self._get_checked(vrs, super().get_integer, "fmi2GetInteger")
+
+    def _get_checked(self, vrs, get, fn: str):
+        unknown = [vr for vr in vrs if vr not in self.vars]
+        if unknown:
+            raise FmiUsageError(f"{fn}: value reference {unknown[0]} is not a variable of {type(self).__name__}")
+        return get(vrs)
 
     def _get(self, vrs: list[int], table: int, cast) -> list | None:
         """The values through a getter cached per tuple of references; None if one is of another type."""
@@ -225,14 +260,26 @@ class ComponentSlave(Fmi2Slave):
         its inputs (direct feedthrough, docs/timing.md) marks them out of date here (override)."""
 
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._check_settable(vrs, "fmi2SetInteger")
         super().set_integer(vrs, values)
         self.inputs_set()
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._check_settable(vrs, "fmi2SetBoolean")
+        super().set_boolean(vrs, values)
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._check_settable(vrs, "fmi2SetString")
+        super().set_string(vrs, values)
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         tables = self.__dict__.get("_vr_tables") or self._tables()
         key = tuple(vrs)
-        setter = tables[2].get(key)
+        # the setters checked and cached per tuple of references, apart before and after initialisation
+        setters = tables[2] if self.__dict__.get("_stepping", False) else tables[5]
+        setter = setters.get(key)
         if setter is None:
+            self._check_settable(key, "fmi2SetReal")
             real = tables[0]
             names = [real.get(vr) for vr in key]
             if None in names:
@@ -247,7 +294,7 @@ class ComponentSlave(Fmi2Slave):
                 def setter(obj, values, names=tuple(names)):
                     for name, value in zip(names, values):
                         setattr(obj, name, value)
-            tables[2][key] = setter
+            setters[key] = setter
         setter(self, values)
         self.inputs_set()
 
@@ -270,12 +317,17 @@ class ComponentSlave(Fmi2Slave):
             self._keep_alive()
             raise
         state["_owner"] = self  # for the static serialisers' error path; never saved
+        state["_state_of"] = type(self).__name__  # a state is set into the FMU that saved it only
         return state
 
     def _set_fmu_state(self, state: dict) -> None:
+        of = state.get("_state_of") if isinstance(state, dict) else None
+        if of != type(self).__name__:
+            raise FmiUsageError(f"fmi2SetFMUstate: the state is one of {of or 'another FMU'}, not of "
+                                f"{type(self).__name__}: set a state into the FMU that saved it")
         try:
             for key, value in state.items():
-                if key != "_owner":
+                if key not in ("_owner", "_state_of"):
                     setattr(self, key, copy.deepcopy(value))
         except Exception:
             self._keep_alive()
@@ -297,8 +349,10 @@ class ComponentSlave(Fmi2Slave):
         return pickle.loads(state)
 
     def _keep_alive(self) -> None:
-        """One more reference to what pythonfmu releases once too often after an exception."""
-        _RELEASED_BY_PYTHONFMU.append((type(self), self, self.log_queue))
+        """One more reference to what pythonfmu's binary releases once too often after an exception (none
+        under the project's runtime, which marks its instances)."""
+        if not self.__dict__.get("_airbearing_runtime", False):
+            _RELEASED_BY_PYTHONFMU.append((type(self), self, self.log_queue))
 
     # -- model description ---------------------------------------------------------
     def to_xml(self, model_options: dict[str, str] = None) -> Element:

@@ -264,3 +264,108 @@ def test_our_fmus_and_a_stock_pythonfmu_fmu_in_one_process(built_fmus, tmp_path)
     for s in (*[p for p, _ in plants], controller, gain):
         s.terminate()
         s.fmi2FreeInstance(s.component)
+
+
+def test_calls_fmi_does_not_allow_are_refused_and_the_instance_goes_on(built_fmus, tmp_path):
+    """FMI 2.0's state machine and variable rules (sections 2.2.7, 4.2.4), on the controller: a step before
+    initialisation or after fmi2Terminate, a step of 0 or NaN seconds, an output set, a fixed parameter set in
+    step mode (it was read back but not used) and a value reference of no variable are each fmi2Error with a
+    line naming the call and the fix; none puts the instance in the error state, and the refused parameter
+    keeps the value the law was built with."""
+    recorder = Recorder()
+    slave, vr = open_fmu(built_fmus["controller"], tmp_path, "c")
+    slave.instantiate(callbacks=recorder.callbacks, loggingOn=True)
+
+    def refused(call, *args, says: str) -> None:
+        recorder.messages.clear()
+        assert status_of(call, *args) == FMI2_ERROR
+        errors = [m for s, _, m in recorder.messages if s == FMI2_ERROR]
+        assert len(errors) == 1 and says in errors[0], recorder.messages
+        assert "Traceback" not in recorder.text()
+
+    refused(slave.doStep, 0.0, 0.05, says="c: fmi2DoStep is not allowed in the instantiated state: call "
+                                          "fmi2EnterInitializationMode and fmi2ExitInitializationMode first")
+    refused(slave.exitInitializationMode, says="fmi2ExitInitializationMode is not allowed in the instantiated "
+                                               "state: call fmi2EnterInitializationMode first")
+    refused(slave.setReal, [vr["u_x"]], [1.0], says="c: fmi2SetReal: u_x is an output of BangBangController; "
+                                                    "it cannot be set")
+    slave.setReal([vr["k_db"]], [0.02])  # a parameter before initialisation: allowed
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    refused(slave.setupExperiment, 0.0, says="fmi2SetupExperiment is not allowed in initialization mode")
+    slave.exitInitializationMode()
+    refused(slave.enterInitializationMode, says="fmi2EnterInitializationMode is not allowed in step mode")
+    refused(slave.setReal, [vr["k_db"]], [10.0],
+            says="c: fmi2SetReal: k_db is a fixed parameter of BangBangController: set it before "
+                 "fmi2ExitInitializationMode (after fmi2Reset to change it for a new run)")
+    refused(slave.setString, [vr["law"]], ["pwm_pd"], says="fmi2SetString: law is a fixed parameter")
+    refused(slave.getReal, [9999], says="c: fmi2GetReal: value reference 9999 is not a variable of BangBangController")
+    refused(slave.doStep, 0.0, 0.0, says="fmi2DoStep: communicationStepSize 0 at currentCommunicationPoint 0: "
+                                         "the step must be a finite number of seconds > 0")
+    refused(slave.doStep, 0.0, float("nan"), says="communicationStepSize nan")
+    assert slave.getReal([vr["k_db"]]) == [0.02] and slave.getString([vr["law"]]) == [b"bang_bang"]
+    slave.setReal([vr["phi"]], [-0.1])  # an input in step mode: allowed
+    slave.doStep(0.0, 0.05)  # the instance goes on: none of the refusals was an error state
+    assert slave.getReal([vr["u_x"]]) == [1.0]
+    slave.terminate()
+    refused(slave.doStep, 0.05, 0.05, says="fmi2DoStep is not allowed in the terminated state: the instance was "
+                                           "terminated (fmi2Reset starts it again)")
+    slave.reset()
+    slave.setReal([vr["k_db"]], [0.5])  # after fmi2Reset a parameter can be set again
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    assert slave.getReal([vr["k_db"]]) == [0.5]
+    slave.terminate()
+    slave.freeInstance()
+
+
+def test_failed_instances_are_not_kept_alive_by_our_runtime(built_fmus, tmp_path):
+    """pythonfmu 0.7's binary releases references once too often after an exception, so the slaves keep one
+    more of each failed instance (fmus/fmi_base.py); the project's runtime does not, and keeps none: 30
+    instances refused at initialisation leave nothing behind."""
+    import gc
+    import sys
+
+    recorder = Recorder()
+    for i in range(30):  # (fmpy's freeInstance unloads the library: a new FMU2Slave each time)
+        slave, vr = open_fmu(built_fmus["controller"], tmp_path, f"c{i}")
+        slave.instantiate(callbacks=recorder.callbacks, loggingOn=False)
+        slave.setReal([vr["k_db"]], [-1.0])
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        assert status_of(slave.exitInitializationMode) == FMI2_ERROR
+        slave.freeInstance()
+    assert "parameter k_db = -1.0 is not allowed" in recorder.text()
+    bases = [m for name, m in sys.modules.items()  # the FMU's own copy of fmus/fmi_base.py
+             if name.startswith("airbearing_controller_") and name.endswith(".fmi_base")]
+    assert bases, sorted(n for n in sys.modules if n.endswith("fmi_base"))
+    assert all(len(m._RELEASED_BY_PYTHONFMU) == 0 for m in bases)
+    gc.collect()
+    alive = [o for o in gc.get_objects() if type(o).__name__ == "BangBangController"]
+    assert alive == []
+
+
+def test_a_state_of_another_fmu_is_refused(built_fmus, tmp_path):
+    """The estimator's serialised state deserialised into the controller and set there is fmi2Error naming
+    both FMUs (the state's magic is the runtime's, shared by every FMU built with it); the controller goes on."""
+    recorder = Recorder()
+    est, _ = open_fmu(built_fmus["estimator"], tmp_path, "e")
+    ctl, vr = open_fmu(built_fmus["controller"], tmp_path, "c")
+    for slave in (est, ctl):
+        slave.instantiate(callbacks=recorder.callbacks, loggingOn=True)
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+    state = est.getFMUstate()
+    blob = est.serializeFMUstate(state)
+    foreign = ctl.deSerializeFMUstate(blob)
+    recorder.messages.clear()
+    assert status_of(ctl.setFMUstate, foreign) == FMI2_ERROR
+    assert ("c: fmi2SetFMUstate: the state is one of AttitudeEKF, not of BangBangController: set a state into the "
+            "FMU that saved it") in recorder.text()
+    ctl.doStep(0.0, 0.05)  # not the error state
+    assert ctl.getReal([vr["u_x"]]) == [0.0]
+    for slave in (est, ctl):
+        slave.terminate()
+        slave.freeInstance()

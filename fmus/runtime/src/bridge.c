@@ -24,6 +24,8 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <math.h>
+
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -214,6 +216,23 @@ static fmi2Status py_error(Slave *s, const char *where)
 {
     char text[1600];
     char *tb = NULL;
+    /* a call the slave refused as not allowed (fmus/fmi_base.py FmiUsageError: an output set, a fixed
+     * parameter set in step mode) leaves the instance in its state, as the runtime's own refusals do */
+    PyObject *type, *value, *trace;
+    PyErr_Fetch(&type, &value, &trace);
+    if (type && PyObject_HasAttrString(type, "keeps_fmu_state")) {
+        PyObject *str = value ? PyObject_Str(value) : NULL;
+        const char *msg = str ? PyUnicode_AsUTF8(str) : NULL;
+        log_fmt(s, fmi2Error, "logStatusError", "%s: %s", s->name, msg ? msg : "a call that is not allowed");
+        Py_XDECREF(str);
+        Py_XDECREF(type);
+        Py_XDECREF(value);
+        Py_XDECREF(trace);
+        PyErr_Clear();
+        drain_log(s);
+        return fmi2Error;
+    }
+    PyErr_Restore(type, value, trace);
     exception_text(text, sizeof text, s->logging_on ? &tb : NULL);
     /* a slave that logged the failure itself (fmus/fmi_base.py: one readable line) is not repeated */
     if (drain_log(s) == 0)
@@ -242,6 +261,19 @@ static fmi2Status misuse(Slave *s, const char *fmt, ...)
         if ((s)->state == S_ERROR)                                                                       \
             return misuse((s), "%s is not allowed after an error: call fmi2SetFMUstate, fmi2Reset or "   \
                                "fmi2FreeInstance (FMI 2.0, section 2.1.3)", fn);                         \
+    } while (0)
+
+static const char *STATE_NAMES[] = {"the instantiated state", "initialization mode", "step mode",
+                                     "the terminated state", "the error state"};
+
+/* A call that FMI 2.0's co-simulation state machine (section 4.2.4) does not allow in the instance's state:
+ * fmi2Error naming the call, the state and what comes first; the instance keeps its state. */
+#define ONLY_IN(s, fn, wanted, first)                                                                    \
+    do {                                                                                                 \
+        NOT_AFTER_ERROR(s, fn);                                                                          \
+        if ((s)->state != (wanted))                                                                      \
+            return misuse((s), "%s is not allowed in %s: %s (FMI 2.0, section 4.2.4)", fn,               \
+                          STATE_NAMES[(s)->state], first);                                               \
     } while (0)
 
 /* ---------------------------------------------------------------- the interpreter */
@@ -322,6 +354,8 @@ static int make_instance(Slave *s, const char **where)
     PyObject *inst = PyObject_Call(s->cls, args, s->kwargs);
     Py_DECREF(args);
     if (!inst) return -1;
+    /* this runtime releases no reference twice after an exception (pythonfmu 0.7's does: fmus/fmi_base.py) */
+    if (PyObject_SetAttrString(inst, "_airbearing_runtime", Py_True) != 0) PyErr_Clear();
     *where = "looking up the slave's methods";
     PyObject *method[N_METHODS] = {0};
     for (int i = 0; i < N_METHODS; i++) {
@@ -505,7 +539,7 @@ static fmi2Status setupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real 
                                   fmi2Boolean stopDef, fmi2Real stop)
 {
     Slave *s = c;
-    NOT_AFTER_ERROR(s, "fmi2SetupExperiment");
+    ONLY_IN(s, "fmi2SetupExperiment", S_INSTANTIATED, "it comes before fmi2EnterInitializationMode");
     PyGILState_STATE gil = gil_enter();
     PyObject *args[4] = {NULL, PyFloat_FromDouble(t0), stopDef ? PyFloat_FromDouble(stop) : Py_NewRef(Py_None),
                          tolDef ? PyFloat_FromDouble(tol) : Py_NewRef(Py_None)};
@@ -525,11 +559,14 @@ static fmi2Status setupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real 
 
 static fmi2Status enterInitializationMode(fmi2Component c)
 {
+    ONLY_IN((Slave *)c, "fmi2EnterInitializationMode", S_INSTANTIATED,
+            "it comes once, after fmi2Instantiate or fmi2Reset");
     return call_simple(c, M_ENTER, "fmi2EnterInitializationMode", S_INIT);
 }
 
 static fmi2Status exitInitializationMode(fmi2Component c)
 {
+    ONLY_IN((Slave *)c, "fmi2ExitInitializationMode", S_INIT, "call fmi2EnterInitializationMode first");
     return call_simple(c, M_EXIT, "fmi2ExitInitializationMode", S_STEP);
 }
 
@@ -561,7 +598,12 @@ static fmi2Status doStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no
 {
     (void)noSetPrior;
     Slave *s = c;
-    NOT_AFTER_ERROR(s, "fmi2DoStep");
+    ONLY_IN(s, "fmi2DoStep", S_STEP,
+            s->state == S_TERMINATED ? "the instance was terminated (fmi2Reset starts it again)"
+                                     : "call fmi2EnterInitializationMode and fmi2ExitInitializationMode first");
+    if (!(h > 0.0 && isfinite(h)) || !isfinite(t))
+        return misuse(s, "fmi2DoStep: communicationStepSize %g at currentCommunicationPoint %g: the step must be a "
+                         "finite number of seconds > 0 from a finite time", h, t);
     PyGILState_STATE gil = gil_enter();
     PyObject *pt = PyFloat_FromDouble(t), *ph = PyFloat_FromDouble(h);
     PyObject *r = (pt && ph) ? call(s->method[M_STEP], pt, ph, 2) : NULL;

@@ -267,7 +267,9 @@ def test_binaries_rebuild_from_the_fmus_sources(host_binary, unzipped, tmp_path)
 
 def test_a_python_of_another_version_is_refused_naming_both(host_binary, unzipped, tmp_path):
     """The bridge is compiled for one Python version: an override naming this libpython under
-    another version number is refused before the bridge is loaded, with both versions named."""
+    another version number is refused before the bridge is loaded, with both versions named (the
+    override's version line is checked against the FMU's record; it used to replace it, so that an
+    override naming a Python 3.12 was loaded under a bridge built for 3.11)."""
     from fmus.runtime import config_text, current_python
 
     md, unzip = unzipped["controller"]
@@ -278,8 +280,8 @@ def test_a_python_of_another_version_is_refused_naming_both(host_binary, unzippe
                           env=dict(EMPTY_ENV, AIRBEARING_FMU_PYTHON=str(override)), capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 1
-    assert f"BangBangController: the process runs Python {sys.version.split()[0]}" in proc.stderr
-    assert "this FMU's runtime was built for Python 3.99" in proc.stderr
+    assert (f"BangBangController: override {override} names Python 3.99, but this FMU's runtime was built for "
+            f"Python {target.version}: name a Python {target.version} there") in proc.stderr
 
 
 def test_a_python_exception_is_fmi2error_with_its_message_in_a_c_host(host_binary, tmp_path):
@@ -299,3 +301,37 @@ def test_a_python_exception_is_fmi2error_with_its_message_in_a_c_host(host_binar
     assert "fmu_host: fmi2DoStep returned status 3" in proc.stderr
     assert "host0: fmi2DoStep failed: RuntimeError: probe failure in do_step" in proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "0.5,0.5"  # two steps, then the failure
+
+
+def test_host_env_and_the_loader_refuse_the_same_overrides(built_fmus, host_binary, unzipped, tmp_path, capsys,
+                                                           monkeypatch):
+    """An override file the loader refuses (a line that is not key = value), or one naming a Python of another
+    version than the bridge was compiled for, was reported "[ok]" by host-env (and the second was loaded:
+    Python 3.12 under a bridge built for 3.11); both are now refused by host-env in one line, exit 1, in the
+    loader's words, and the loader refuses the second too (it checked the version against the override's)."""
+    from orchestrator.cli import main
+
+    from fmus.runtime import current_python
+
+    fmu = str(built_fmus["plant"])
+    target = current_python()
+    garbage = tmp_path / "garbage.cfg"
+    garbage.write_text("this is not a config\n")
+    monkeypatch.setenv("AIRBEARING_FMU_PYTHON", str(garbage))
+    assert main(["host-env", fmu]) == 1
+    err = capsys.readouterr().err
+    assert f"override {garbage}, line 1: expected key = value: the FMU will refuse to load" in err
+    other = tmp_path / "other.cfg"
+    other.write_text(f"version = 3.99\nlibpython = {target.libpython}\nhome = {target.home}\n")
+    monkeypatch.setenv("AIRBEARING_FMU_PYTHON", str(other))
+    assert main(["host-env", fmu]) == 1
+    err = capsys.readouterr().err
+    assert (f"override {other} names Python 3.99, but this FMU's runtime was built for Python {target.version}: "
+            "the FMU will refuse to load") in err
+    # the loader, in a host of its own (no Python in the process): refused, naming both versions
+    md, unzip = unzipped["controller"]
+    args = host_args(host_binary, md, unzip, CASES["controller"], ["u_x"])
+    proc = subprocess.run(args, env=dict(EMPTY_ENV, AIRBEARING_FMU_PYTHON=str(other)), capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode != 0 and (f"override {other} names Python 3.99, but this FMU's runtime was built for "
+                                     f"Python {target.version}") in proc.stderr, proc.stderr[-1500:]

@@ -227,12 +227,19 @@ def config_text(target: PythonTarget, module: str = "", class_name: str = "", gu
     return "\n".join(lines) + "\n"
 
 
-def read_config(text: str) -> dict[str, list[str]]:
-    """Parse ``key = value`` lines (comments ``#``) as the loader does: key -> values in order."""
+def read_config(text: str, source: Optional[str] = None) -> dict[str, list[str]]:
+    """Parse ``key = value`` lines (comments ``#``) as the loader does: key -> values in order.
+
+    With ``source`` (the file's name), a line that is not ``key = value`` raises ``ValueError`` with the
+    loader's own words (``<source>, line N: expected key = value``); without, it is skipped."""
     out: dict[str, list[str]] = {}
-    for line in text.splitlines():
+    for number, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
-        if not line or line.startswith("#") or "=" not in line:
+        if not line or line.startswith("#"):
+            continue
+        if "=" not in line:
+            if source is not None:
+                raise ValueError(f"{source}, line {number}: expected key = value")
             continue
         key, value = line.split("=", 1)
         out.setdefault(key.strip(), []).append(value.strip())
@@ -376,12 +383,21 @@ def check_interpreter(fmu: Path | str | None = None) -> InterpreterCheck:
                                         "libpython, home, site; docs/interop.md)")
         if over.is_file():
             try:
-                extra = read_config(over.read_text(encoding="utf-8"))
+                extra = read_config(over.read_text(encoding="utf-8"), source=str(over))
             except UnicodeDecodeError:
                 raise InterpreterCheckError(f"the override {over} is not a text file (an interpreter?); it names a "
                                             "config file (lines version, libpython, home, site; docs/interop.md), "
                                             "not the Python itself") from None
-            values.update({k: v for k, v in extra.items() if k in ("version", "libpython", "home", "site")})
+            except ValueError as exc:  # the loader refuses the file the same way: the FMU will not load
+                raise InterpreterCheckError(f"override {exc}: the FMU will refuse to load (lines version, "
+                                            "libpython, home, site; docs/interop.md)") from None
+            built_for = (values.get("version") or [""])[0]
+            named = (extra.get("version") or [""])[0]
+            if named and built_for and named != built_for:
+                raise InterpreterCheckError(f"override {over} names Python {named}, but this FMU's runtime was "
+                                            f"built for Python {built_for}: the FMU will refuse to load; name a "
+                                            f"Python {built_for} there, or rebuild the FMU with that Python")
+            values.update({k: v for k, v in extra.items() if k in ("libpython", "home", "site")})
             source = f"override {over}"
         else:
             source = f"override {over} (missing: the FMU will refuse to load)"

@@ -37,7 +37,8 @@
 #define OVERRIDE_VAR "AIRBEARING_FMU_PYTHON"
 
 typedef struct {
-    char version[32];
+    char version[32];      /* the Python the bridge was compiled for (the FMU's record) */
+    char over_version[32]; /* what an override file says it names ("" if it says nothing) */
     char libpython[AB_PATH];
     char bridge[256];
 } loader_settings;
@@ -136,7 +137,10 @@ static int read_config(const char *path, int interpreter_only, ab_config *cfg, l
         }
         *eq = '\0';
         char *key = trim(s), *value = trim(eq + 1);
-        if (!strcmp(key, "version")) copy(ls->version, sizeof ls->version, value);
+        if (!strcmp(key, "version")) {
+            if (interpreter_only) copy(ls->over_version, sizeof ls->over_version, value);
+            else copy(ls->version, sizeof ls->version, value);
+        }
         else if (!strcmp(key, "libpython")) copy(ls->libpython, sizeof ls->libpython, value);
         else if (!strcmp(key, "home")) copy(cfg->home, sizeof cfg->home, value);
         else if (!strcmp(key, "site")) {
@@ -241,6 +245,12 @@ static fmi2Component instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2
             return NULL;
         }
         copy(cfg.config_source, sizeof cfg.config_source, over);
+        if (ls.over_version[0] && strcmp(ls.over_version, ls.version) != 0) {
+            fail(functions, instanceName, "%s: override %s names Python %s, but this FMU's runtime was built for "
+                 "Python %s: name a Python %s there, or rebuild the FMU with that Python", cfg.model, over,
+                 ls.over_version, ls.version, ls.version);
+            return NULL;
+        }
     }
 
     /* the process's Python (a Python host, or an earlier FMU), else the recorded libpython */
@@ -258,9 +268,10 @@ static fmi2Component instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2
     size_t vlen = strlen(ls.version);
     if (!get_version || !vlen || strncmp(get_version(), ls.version, vlen) != 0 ||
         (get_version()[vlen] != '.' && get_version()[vlen] != ' ' && get_version()[vlen] != '+')) {
-        fail(functions, instanceName, "%s: the process runs Python %.16s but this FMU's runtime was built for "
+        const char *running = get_version ? get_version() : "(unknown)";
+        fail(functions, instanceName, "%s: the process runs Python %.*s but this FMU's runtime was built for "
              "Python %s (%s): run it with that Python, or rebuild the FMU with this one", cfg.model,
-             get_version ? get_version() : "(unknown)", ls.version, cfg.config_source);
+             (int)strcspn(running, " "), running, ls.version, cfg.config_source);
         return NULL;
     }
 

@@ -944,7 +944,8 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("campaign", help="run a scenario many times (seeds, grids, random draws) on Dask")
     c.add_argument("scenario", nargs="?", help="scenario TOML file (default: the chapter-6 scenario)")
     c.add_argument("--runs", type=int, default=None, help="runs (per grid point with --grid; default 1 with "
-                   "--grid, else 10)")
+                   "--grid, one per value when every --vary is a list, else 10); runs that would be identical "
+                   "are refused")
     c.add_argument("--vary", action="append", metavar="SPEC",
                    help="'seed' (run i gets seed base+i), NAME=a:b (runs values from a to b), NAME=a:b:n or "
                    "NAME=linspace(a,b,n), NAME=v1,v2,..., NAME=uniform(a,b), NAME=normal(m,s); units like '0.5deg'")

@@ -45,6 +45,23 @@ def test_grid_is_a_full_factorial_with_replicates():
     assert [s.seed for s in design] == list(range(1, 13))
 
 
+def test_runs_that_would_be_identical_are_refused_and_a_list_alone_runs_once_per_value():
+    """A forgotten --vary seed silently gave identical runs: --runs 4 over a list of two values ran each twice
+    (the same parameters and seed, bit for bit), as did --grid --runs 2; the statistics were taken over the
+    copies. Such a design is refused, naming the two runs and the fix; a design of lists alone, with no
+    --runs, runs once per value (it ran 10 runs, five of each)."""
+    k_db = parse_vary("controller.k_db=0.01,0.02")
+    with pytest.raises(CampaignError, match=r"runs 0 and 2 of the campaign would be identical \(the same "
+                                            r"parameters and seed 1: --runs 4 with a list of 2 value\(s\).*"
+                                            r"add --vary seed"):
+        make_design(SCENARIO, [k_db], runs=4)
+    with pytest.raises(CampaignError, match=r"runs 0 and 1 .* identical .* --runs 2 per grid point"):
+        make_design(SCENARIO, [k_db], runs=2, grid=True)
+    assert [s.parameters["controller.k_db"] for s in make_design(SCENARIO, [k_db])] == [0.01, 0.02]
+    assert len(make_design(SCENARIO, [k_db, parse_vary("seed")], runs=4)) == 4  # the seed differs: fine
+    assert len(make_design(SCENARIO, [parse_vary("controller.k_p=0.1,0.2,0.3"), k_db])) == 3  # the longest list
+
+
 def test_grid_refuses_a_spread_without_a_count():
     with pytest.raises(CampaignError, match=r"--grid needs the number of points: write a:b:n instead of"):
         make_design(SCENARIO, [parse_vary("controller.k_db=1deg:2deg")], grid=True)
@@ -62,8 +79,10 @@ def test_random_draws_are_reproducible_and_independent_of_other_variations():
 
 
 def test_list_repeats_and_keeps_strings():
-    design = make_design(SCENARIO, [parse_vary("estimator.variant=FKEq,FKEqb")], runs=3)
+    """A list shorter than the runs repeats (with the seed varied, so that no two runs are the same run)."""
+    design = make_design(SCENARIO, [parse_vary("estimator.variant=FKEq,FKEqb"), parse_vary("seed")], runs=3)
     assert [s.parameters["estimator.variant"] for s in design] == ["FKEq", "FKEqb", "FKEq"]
+    assert [s.seed for s in design] == [1, 2, 3]
 
 
 @pytest.mark.parametrize("spec, message", [
@@ -265,6 +284,23 @@ def test_a_varied_seed_parameter_is_what_each_run_uses_even_when_the_scenario_ha
     assert table.loc[1, "est_error_rms_deg"] == ref.loc[0, "est_error_rms_deg"]
     # plant.seed given by the scenario: every run keeps it, whatever the run's seed
     own = SCENARIO.with_overrides(cli_parameters={"plant.seed": 5})
-    kept = run_campaign(own, make_design(own, [parse_vary("controller.k_db=1deg,1deg")], runs=2), tmp_path / "own",
+    # (two runs that differ in a parameter the euler measurement leaves unused: the same run twice is refused)
+    kept = run_campaign(own, make_design(own, [parse_vary("estimator.mag_dev_weight=1,2")], runs=2), tmp_path / "own",
                         workers=0, fmu_dir=fmu_dir, stop_time=SHORT, plots=False).table
     assert list(kept["est_error_rms_deg"]) == [ref.loc[0, "est_error_rms_deg"]] * 2
+
+
+def test_statistics_of_a_metric_no_run_could_compute():
+    """A controller with other output names has no valve firings: its Int64 column holds pd.NA in every run,
+    and the statistics raised a TypeError after every run had finished (campaign.json was not written)."""
+    import pandas as pd
+
+    from orchestrator.campaign.report import statistics
+
+    table = pd.DataFrame({"status": ["ok", "ok", "ok"], "valve_firings": pd.array([None, None, None], dtype="Int64"),
+                          "settling_time_s": [1.0, None, 3.0]})
+    stats = statistics(table, ["valve_firings", "settling_time_s"])
+    assert stats["valve_firings"] == {"n": 0}
+    assert stats["settling_time_s"]["n"] == 2 and stats["settling_time_s"]["mean"] == 2.0
+    table["valve_firings"] = pd.array([4, None, 6], dtype="Int64")
+    assert statistics(table, ["valve_firings"])["valve_firings"]["mean"] == 5.0

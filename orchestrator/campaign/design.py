@@ -199,7 +199,9 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
         Its ``seed`` is the base of ``--vary seed`` and every run's seed otherwise.
     variations : sequence of Variation
     runs : int, optional
-        Number of runs (with ``grid``: per grid point); default 10, or 1 with ``grid``.
+        Number of runs (with ``grid``: per grid point); default 10, 1 with ``grid``, and as many
+        as the longest list when every variation is a list. Runs that would be identical (the
+        same parameters and seed) are refused.
     grid : bool
         Full factorial of the list variations.
     campaign_seed : int
@@ -215,7 +217,9 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise CampaignError(f"--vary names {', '.join(dup)} more than once")
-    runs = runs if runs is not None else (1 if grid else 10)
+    if runs is None:  # default 10 (1 per grid point); a design of lists alone: one run per value
+        only_lists = bool(variations) and all(v.kind == "list" for v in variations)
+        runs = 1 if grid else (max(len(v.args) for v in variations) if only_lists else 10)
     if runs < 1:
         raise CampaignError(f"--runs {runs}: a campaign needs at least one run")
     lists = [v for v in variations if v.is_grid]
@@ -254,9 +258,20 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
         raise CampaignError(f"--vary seed from {base} over {n} runs reaches seed {base + n - 1}, past the largest "
                             f"FMI Integer {SEED_MAX}; start from a smaller seed")
     design = []
+    seen: dict = {}
     for i in range(n):
         seed = base + i if seed_var else scenario.seed
-        design.append(RunSpec(i, seed, {name: col[i] for name, col in columns.items()}))
+        run = RunSpec(i, seed, {name: col[i] for name, col in columns.items()})
+        key = (repr(seed), tuple(sorted((k, repr(v)) for k, v in run.parameters.items())))
+        if key in seen and not (n > 1 and not variations):  # (nothing varied at all: the caller says so)
+            why = ("--runs {runs} per grid point" if grid else
+                   "--runs {runs} with a list of {m} value(s)").format(runs=runs, m=max(
+                       (len(v.args) for v in lists), default=0))
+            raise CampaignError(f"runs {seen[key]} and {i} of the campaign would be identical (the same parameters "
+                                f"and seed {seed}: {why}, and nothing else varies between them); add --vary seed "
+                                "for a noise realisation per run, or give as many runs as the list has values")
+        seen.setdefault(key, i)
+        design.append(run)
     return design
 
 

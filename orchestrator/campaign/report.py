@@ -91,10 +91,13 @@ def statistics(table, columns: Sequence[str]) -> dict:
     dict
         Column -> ``{"n": 0}`` or ``{"n", "mean", "std", "min", "p5", "p50", "p95", "max"}``.
     """
+    import pandas as pd
+
     ok = table[table["status"] == "ok"]
     stats = {}
     for col in columns:
-        values = np.array([v for v in ok[col].tolist() if v is not None and not
+        # a metric a run could not compute is None, NaN or (an Int64 column's) pd.NA: none is a value
+        values = np.array([v for v in ok[col].tolist() if v is not None and v is not pd.NA and not
                            (isinstance(v, float) and math.isnan(v))], dtype=float)
         if values.size == 0:
             stats[col] = {"n": 0}

@@ -257,6 +257,9 @@ def _check_types(data: dict, path: Path) -> dict:
             number = parse_quantity(value) if isinstance(value, str) else value
             if isinstance(number, bool) or not isinstance(number, (int, float)):
                 raise ScenarioError(f"{where}: {key} = {value!r} must be a number of seconds (e.g. 60 or \"60 s\")")
+            if isinstance(number, Quantity) and number.unit != "s":  # "0.1 rad" was taken as 0.1 s
+                raise ScenarioError(f"{where}: {key} = {value!r} is in {number.unit}, not a time: give seconds "
+                                    "(e.g. 60 or \"60 s\")")
             number = float(number)
             if not math.isfinite(number):
                 raise ScenarioError(f"{where}: {key} = {value!r} must be finite")

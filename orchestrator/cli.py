@@ -375,30 +375,62 @@ def cmd_docs(args) -> int:
 
 
 def cmd_regress(args) -> int:
-    from .regress import failure_lines, format_table, junit_xml, regress, select_cases
+    from .regress import RegressInterrupted, failure_lines, format_table, junit_xml, regress, select_cases
 
     if args.junit_xml is not None:
         _output_file(args.junit_xml, "--junit-xml", "regress.xml")
     cases = select_cases(args.path, baseline_dir=args.baselines)
-    reports = regress(cases, update=args.update, fmu_dir=args.fmu_dir, log=lambda line: print(line, file=sys.stderr))
+    stopped = None
+    with _StopRequests() as stops:  # Ctrl-C stops a case between two steps, never inside an FMU
+        def progress(k: int, n: int, t: float) -> None:
+            if stops.signal is not None:
+                stops.check()
+
+        try:
+            reports = regress(cases, update=args.update, fmu_dir=args.fmu_dir,
+                              log=lambda line: print(line, file=sys.stderr), progress=progress)
+        except RegressInterrupted as exc:
+            reports, stopped = exc.reports, exc
     if args.junit_xml is not None:
         try:
             args.junit_xml.write_text(junit_xml(reports))
         except OSError as exc:
             raise InputError(f"--junit-xml {args.junit_xml}: cannot write the report ({exc.strerror})") from None
+    if stopped is not None:
+        if args.update:
+            _print_updates(reports)
+        else:
+            _print_regress(reports, args, failure_lines, format_table)
+        print(f"airbearing: {stopped}: regress stopped in case {reports[-1].case.name}; {stopped.not_run} case(s) "
+              "not run" + (f"; the report of the cases done is in {args.junit_xml}" if args.junit_xml else ""),
+              file=sys.stderr)
+        return 143 if "SIGTERM" in str(stopped) else 130
     if args.update:
-        for rep in reports:
-            if rep.error is not None:
-                print(f"{rep.case.name}: baseline kept: {rep.error}")
-                continue
-            print(f"{rep.case.name}: " + (f"{len(rep.changed)} change(s) in {rep.case.baseline_paths[0].parent}"
-                                          if rep.changed else "unchanged"))
-            for line in rep.changed:
-                print(f"  {line}")
+        _print_updates(reports)
         failed = [r.case.name for r in reports if r.error is not None]
         print(f"regress: baselines written for {len(reports) - len(failed)} case(s)"
               + (f"; FAILED: {', '.join(failed)}" if failed else ""))
         return EXIT_FAILED if failed else EXIT_OK
+    _print_regress(reports, args, failure_lines, format_table)
+    checks = sum(len(r.checks) for r in reports)
+    failed = [r.case.name for r in reports if not r.passed]
+    print(f"regress: {len(reports)} case(s), {checks} checks, "
+          + (f"FAILED: {', '.join(failed)}" if failed else "all passed"))
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def _print_updates(reports) -> None:
+    for rep in reports:
+        if rep.error is not None:
+            print(f"{rep.case.name}: baseline kept: {rep.error}")
+            continue
+        print(f"{rep.case.name}: " + (f"{len(rep.changed)} change(s) in {rep.case.baseline_paths[0].parent}"
+                                      if rep.changed else "unchanged"))
+        for line in rep.changed:
+            print(f"  {line}")
+
+
+def _print_regress(reports, args, failure_lines, format_table) -> None:
     if args.table:
         print(format_table(reports))
     for rep in reports:
@@ -407,11 +439,6 @@ def cmd_regress(args) -> int:
               f"{rep.wall_time_s:.1f} s)")
         for line in lines:
             print(f"  {line}")
-    checks = sum(len(r.checks) for r in reports)
-    failed = [r.case.name for r in reports if not r.passed]
-    print(f"regress: {len(reports)} case(s), {checks} checks, "
-          + (f"FAILED: {', '.join(failed)}" if failed else "all passed"))
-    return EXIT_FAILED if failed else EXIT_OK
 
 
 def cmd_campaign(args) -> int:

@@ -77,7 +77,7 @@ from .regress_case import (BUILTIN_PREFIX, METRIC_TOLERANCES, SIGNAL_EVERY, SIGN
                            load_case, name_matches, unique_cases)
 from .scenario import Scenario, ScenarioError, load_scenario
 
-__all__ = ["RegressionCase", "Check", "CaseRun", "CaseReport", "RegressionError", "CaseFileError",
+__all__ = ["RegressionCase", "RegressInterrupted", "Check", "CaseRun", "CaseReport", "RegressionError", "CaseFileError",
            "METRIC_TOLERANCES", "SIGNAL_TOLERANCE", "SIGNAL_EVERY", "default_baseline_dir", "builtin_fmu",
            "resolve_builtins", "case_scenario", "run_case", "case_metrics", "compare_case", "Baseline", "read_baseline",
            "write_baseline", "regress", "select_cases", "flatten_metrics", "format_table", "failure_lines",
@@ -260,17 +260,20 @@ class CaseRun:
     available: dict = field(default_factory=dict)
 
 
-def run_case(case: RegressionCase, fmu_dir: Optional[Path] = None) -> CaseRun:
+def run_case(case: RegressionCase, fmu_dir: Optional[Path] = None,
+             progress: Optional[Callable[[int, int, float], None]] = None) -> CaseRun:
     """Run a case's scenario (no plots) and collect the metrics and signals it compares.
 
     Errors building the system are raised; a failed simulation is returned with ``error`` set.
+    ``progress(k, n, t)`` is called after every row (:func:`~orchestrator.experiment.run_scenario`:
+    a ``KeyboardInterrupt`` it raises stops the run between two steps and propagates).
     """
     from .experiment import run_scenario
 
     start = _time.perf_counter()
     scenario = case_scenario(case, fmu_dir)
     with tempfile.TemporaryDirectory(prefix=f"airbearing_regress_{case.name}_") as tmp:
-        outcome = run_scenario(scenario, Path(tmp), fmu_dir=fmu_dir, plots=False)
+        outcome = run_scenario(scenario, Path(tmp), fmu_dir=fmu_dir, plots=False, progress=progress)
     if outcome.error is not None:
         return CaseRun({}, {}, outcome.summary, error=str(outcome.error),
                        wall_time_s=_time.perf_counter() - start)
@@ -699,8 +702,18 @@ def select_cases(paths: Sequence[str] = (), baseline_dir: Optional[Path] = None)
     return unique_cases(cases)
 
 
+class RegressInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped :func:`regress`: ``reports`` holds the cases done (the one stopped last,
+    with its ``error``); the cases after it were not run."""
+
+    def __init__(self, message: str, reports: list, not_run: int) -> None:
+        super().__init__(message)
+        self.reports, self.not_run = reports, not_run
+
+
 def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = False, fmu_dir: Optional[Path] = None,
-            log: Optional[Callable[[str], None]] = None) -> list[CaseReport]:
+            log: Optional[Callable[[str], None]] = None,
+            progress: Optional[Callable[[int, int, float], None]] = None) -> list[CaseReport]:
     """Run cases and compare with (or, with ``update``, rewrite) their baselines.
 
     Parameters
@@ -714,24 +727,39 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
         Build folder of our FMUs.
     log : callable, optional
         Called with a line per case as it starts.
+    progress : callable, optional
+        ``progress(k, n, t)`` after every row of a case's run; a ``KeyboardInterrupt`` it raises
+        (the command line's stop request) stops the run between two steps.
 
     Returns
     -------
     list of CaseReport
+
+    Raises
+    ------
+    RegressInterrupted
+        On a ``KeyboardInterrupt``: the reports so far, the stopped case's saying so.
 
     A case that cannot be run as written (an unreadable baseline or scenario, a system that
     cannot be built, a seed out of range) is reported with its ``error``, and the other cases
     are still run: one mistake does not hide the others' results.
     """
     reports = []
-    for case in (builtin_cases() if cases is None else cases):
+    cases = list(builtin_cases() if cases is None else cases)
+    for i, case in enumerate(cases):
         if not isinstance(case, RegressionCase):
             raise TypeError(f"regress takes RegressionCase objects, not {type(case).__name__} ({case!r}): read case "
                             "files with orchestrator.regress.select_cases(paths)")
         if log is not None:
             log(f"running {case.name}" + (f": {case.description}" if case.description else ""))
+        start = _time.perf_counter()
         try:
-            reports.append(_regress_case(case, update, fmu_dir))
+            reports.append(_regress_case(case, update, fmu_dir, progress))
+        except KeyboardInterrupt as exc:
+            text = str(exc) or "interrupted"
+            reports.append(CaseReport(case, error=f"{text}: the run was stopped", wall_time_s=_time.perf_counter()
+                                      - start))
+            raise RegressInterrupted(text, reports, len(cases) - i - 1) from None
         except AirbearingError as exc:  # the case's own input; other exceptions are bugs and propagate
             text = str(exc)
             prefix = f"case {case.name}: "  # the report's lines name the case already
@@ -739,7 +767,7 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
     return reports
 
 
-def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path]) -> CaseReport:
+def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None) -> CaseReport:
     try:
         baseline = read_baseline(case)
     except RegressionError:
@@ -748,7 +776,7 @@ def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path]) -
         baseline = None  # --update makes it again: a damaged baseline is what it is for
     if baseline is None and not update:  # nothing to compare with: do not run
         return compare_case(case, CaseRun({}, {}, {}), None)
-    run = run_case(case, fmu_dir)
+    run = run_case(case, fmu_dir, progress)
     report = compare_case(case, run, baseline)
     if update and run.error is None:
         problem = _unmatched(case, run)

@@ -466,3 +466,59 @@ def test_a_case_that_compares_nothing_is_an_error_not_a_silent_pass(lab, built_f
     text = junit_xml([CaseReport(case, error="the run failed: FMU says: bad\x01chars\x1b[31m")])
     root = ET.fromstring(text.split("\n", 1)[1])
     assert root.find("testsuite/testcase/error").get("message").endswith("bad\\x01chars\\x1b[31m")
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_stopped_regress_reports_the_cases_done_and_blames_no_fmu(lab, built_fmus, fmu_dir, sig, code):
+    """Ctrl-C during regress was an FMU failure ("fmi2GetReal failed: KeyboardInterrupt"), the other cases ran
+    on and the exit status was 1; SIGTERM ended it with no report. Now it stops the running case between two
+    steps, reports the cases done (and the stopped one as such), writes the JUnit report, names the cases
+    not run and exits 130 or 143."""
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import xml.etree.ElementTree as ET
+
+    cases = lab / "cases"
+    _write(cases / "regress_a.toml", 'scenario = "../scenarios/short.toml"\n')
+    _write(cases / "regress_b.toml", 'scenario = "../scenarios/short.toml"\nstop_time = 3000.0\n')
+    _write(cases / "regress_c.toml", 'scenario = "../scenarios/short.toml"\n')
+    (cases / "regress_short.toml").unlink()
+    junit = lab / "report.xml"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "regress", str(cases), "--update",
+                             "--fmu-dir", str(fmu_dir), "--junit-xml", str(junit)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    err: list = []
+    in_b = threading.Event()
+
+    def read_stderr() -> None:
+        for line in proc.stderr:
+            err.append(line)
+            if line.startswith("running b"):
+                in_b.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    try:
+        assert in_b.wait(120), "".join(err)
+        import time
+
+        time.sleep(1.0)  # into its run
+        proc.send_signal(getattr(signal, sig))
+        proc.wait(120)
+        reader.join(30)
+        out = proc.stdout.read()
+    finally:
+        proc.kill()
+    stderr = "".join(err)
+    assert proc.returncode == code, stderr
+    assert "fmi2" not in stderr + out and "Traceback" not in stderr
+    name = "Ctrl-C" if sig == "SIGINT" else "SIGTERM"
+    assert f"b: baseline kept: stopped by {name}: the run was stopped" in out
+    assert f"airbearing: stopped by {name}: regress stopped in case b; 1 case(s) not run" in stderr
+    assert (cases / "a.json").is_file() and not (cases / "b.json").exists() and not (cases / "c.json").exists()
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert suite.get("tests") == "2" and suite.get("errors") == "1"
+    assert [tc.get("name") for tc in suite.findall("testcase")] == ["a", "b"]

@@ -251,7 +251,11 @@ def _print_summary(s: dict) -> None:
         return
     if est:
         print(f"estimator: {est}")
-    print(f"dead band ({m.get('dead_band_deg', math.nan):.2f} deg): all axes first inside at "
+    ctrl = s.get("controller") or {}
+    own = str(ctrl.get("values_from", "")).startswith("the controller FMU")
+    print(f"dead band ({m.get('dead_band_deg', math.nan):.2f} deg"
+          + ("" if own or not ctrl else f", the built-in law's default: {ctrl.get('model')} has none") + "): "
+          "all axes first inside at "
           f"{_fmt(m.get('dead_band_entry_s'), 2)} s; inside to the end from {_fmt(m.get('settling_time_s'), 2)} s "
           f"(per axis {_fmt(m.get('settling_time_per_axis_s'), 2)}); largest error after "
           f"{m.get('steady_state_from_s')} s {_fmt(m.get('max_abs_error_after_deg'))} deg")

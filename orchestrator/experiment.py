@@ -299,6 +299,20 @@ def scenario_from_ssp(path: Path) -> Scenario:
     return Scenario(**fields)
 
 
+def _controller_record(system: System, k_p: float, k_d: float, k_db: float, w_lim: float) -> dict:
+    """The loop's controller figures for summary.json, and where they come from: the controller FMU's own
+    parameters, or (a controller of another kind, without them) the built-in law's defaults, which are then
+    only the dead band the metrics are counted against."""
+    info = system.info("controller")
+    missing = [n for n in ("k_p", "k_d", "k_db") if n not in info.variables]
+    record = {"k_p": k_p, "k_d": k_d, "k_db": k_db, "w_lim": w_lim, "k_db_deg": math.degrees(k_db),
+              "w_lim_deg_s": math.degrees(w_lim), "model": info.model_name}
+    record["values_from"] = ("the controller FMU's parameters" if not missing else
+                             f"the built-in law's defaults: {info.model_name} has no {', '.join(missing)} (these "
+                             "values are only the dead band the metrics count against, not the controller's)")
+    return record
+
+
 def is_reference_loop(system: System) -> bool:
     """Whether the system is our loop (estimator, controller, plant: ours or swapped), so its
     loop figures of merit apply; any other system gets the generic summary."""
@@ -498,6 +512,9 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "scenario": scenario.name,
         "description": scenario.description,
         "system": scenario.system,
+        # an SSP's FMUs run from a temporary folder: the file itself is what a later analysis can open again
+        "system_file": (str(Path(scenario.resolve(scenario.system)).resolve())
+                        if scenario.system != "reference" else None),
         "components": {n: {"fmu": str(c.path), "model": system.info(n).model_name, "guid": system.info(n).guid}
                        for n, c in system.components.items()},
         "replaced": dict(scenario.replace),
@@ -516,8 +533,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "kind": "reference loop" if loop else "generic system",
         "estimator": {k: _start_value(system, f"estimator.{k}")
                       for k in ("variant", "measurement", "tuning", "q_noise")} if loop else None,
-        "controller": {"k_p": k_p, "k_d": k_d, "k_db": k_db, "w_lim": w_lim, "k_db_deg": math.degrees(k_db),
-                       "w_lim_deg_s": math.degrees(w_lim)} if loop else None,
+        "controller": _controller_record(system, k_p, k_d, k_db, w_lim) if loop else None,
         "parameters": {f"{n}.{var}": value for n, c in system.components.items()
                        for var, value in c.parameters.items()},
         "isolated": isolated,

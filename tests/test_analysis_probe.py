@@ -348,3 +348,69 @@ def test_missing_fmu_is_named_not_replaced(runs, tmp_path):
     assert gaps and "does not exist" in gaps[0]["why"]
     assert report["controller"]["source"] == "not probed"
     assert report["loop"] == {}
+
+
+def test_a_controller_with_other_names_is_analysed_through_the_recorded_mapping(tmp_path, built_fmus, fmu_dir):
+    """A user's PD controller with its own names (att_*, rate_*, cmd_*) and no *_ref inputs, run with a
+    name mapping: analyse said the controller.u_x columns were missing and blamed BangBangController; it now
+    reads the recorded columns and probes the FMU through the mapping summary.json records, and identifies
+    the law (slope -gain_angle / gain_rate = -0.2 1/s). summary.json says the loop's k_p, k_d, k_db are the
+    built-in law's defaults, not this controller's."""
+    from pythonfmu.builder import FmuBuilder
+
+    from orchestrator.experiment import run_scenario
+    from orchestrator.scenario import load_scenario
+
+    text = (_SOURCES / "ot_pd_controller.py").read_text()
+    text = (text.replace("class OtSaturatedPD", "class OtRenamedPD")
+            .replace('_ANGLES = ("phi", "theta", "psi")', '_ANGLES = ("att_roll", "att_pitch", "att_yaw")')
+            .replace('tuple(f"w_{x}" for x in _AXES) + tuple(f"{a}_ref" for a in _ANGLES)',
+                     'tuple(f"rate_{x}" for x in _AXES)')
+            .replace('getattr(self, a) - getattr(self, f"{a}_ref")', "getattr(self, a)")
+            .replace('getattr(self, f"w_{x}")', 'getattr(self, f"rate_{x}")')
+            .replace('Real(f"u_{x}"', 'Real(f"cmd_{x}"'))
+    script = tmp_path / "ot_renamed_pd.py"
+    script.write_text(text)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path, project_files=[]))
+    sys.modules.pop("ot_renamed_pd", None)
+    names = tmp_path / "names.toml"
+    names.write_text("[variables]\n" + "".join(f'{o} = "{t}"\n' for o, t in (
+        ("phi", "att_roll"), ("theta", "att_pitch"), ("psi", "att_yaw"), ("w_x", "rate_x"), ("w_y", "rate_y"),
+        ("w_z", "rate_z"), ("u_x", "cmd_x"), ("u_y", "cmd_y"), ("u_z", "cmd_z"))))
+    scenario_text = "\n".join(ln for ln in _SCENARIO.read_text().splitlines() if not ln.startswith('"controller.'))
+    path = tmp_path / "renamed.toml"
+    path.write_text(scenario_text + "\n")
+    scenario = load_scenario(path).with_overrides(stop_time=20.0, replace={"controller": str(fmu)},
+                                                  mapping={"controller": str(names)})
+    outcome = run_scenario(scenario, tmp_path / "run", fmu_dir=fmu_dir, plots=False)
+    assert outcome.error is None
+    recorded = outcome.summary["controller"]
+    assert recorded["model"] == "OtRenamedPD" and recorded["values_from"].startswith("the built-in law's defaults")
+    report = analyse(tmp_path / "run", tmp_path / "analysis", reference=False)
+    assert report["source"]["mapping"]["controller.u_x"] == "controller.cmd_x"
+    assert not any(n["component"] == "controller" for n in report.get("not_analysed", []))
+    for x, e in report["controller"]["identified"].items():
+        assert e["kind"] == "continuous"
+        assert e["switching_slope_per_s"] == pytest.approx(-6.0 / 30.0, rel=0.02)
+
+
+def test_a_run_of_an_ssp_is_analysed_from_the_ssp_after_its_temporary_folder_is_gone(tmp_path, built_fmus, fmu_dir,
+                                                                                   monkeypatch, capsys):
+    """A run of an SSP file recorded FMU paths in the archive's temporary folder, removed when the run ended:
+    analyse then probed nothing (every component NOT ANALYSED) and exited 0. summary.json now records the
+    SSP (system_file), and the analysis takes the FMUs from it again, from any working folder."""
+    from orchestrator.cli import main
+
+    ssp = tmp_path / "loop.ssp"
+    assert main(["export-ssp", str(ssp), "--fmu-dir", str(fmu_dir), "--stop-time", "10"]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "loop.ssp", "--out", str(tmp_path / "run"), "--no-plots"]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["system_file"] == str(ssp.resolve())
+    assert not any(Path(c["fmu"]).exists() for c in summary["components"].values())  # the temporary folder is gone
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path.parent)
+    report = analyse(tmp_path / "run", tmp_path / "analysis", reference=False)
+    assert report["controller"]["model_name"] == "BangBangController"
+    assert all(e["kind"] == "relay" for e in report["controller"]["identified"].values())
+    assert any("taken from the SSP again" in n for n in json.dumps(report).split('"'))

@@ -357,6 +357,26 @@ def _summary_for(csv_path: Path) -> Optional[dict]:
     return None
 
 
+def _apply_mapping(results: dict, summary: Optional[dict]) -> dict:
+    """The run's name mappings (``summary.json`` ``mapping``: a replacement with other names) applied to its
+    columns: ``controller.cmd_1`` is also read as the interface's ``controller.u_x``. Returns what was mapped,
+    interface name -> recorded column."""
+    done = {}
+    mapping = (summary or {}).get("mapping")
+    if not isinstance(mapping, dict):
+        return done
+    for comp, entry in mapping.items():
+        names = entry.get("variables") if isinstance(entry, dict) else None
+        if not isinstance(names, dict):
+            continue
+        for ours, theirs in names.items():
+            key, recorded = f"{comp}.{ours}", f"{comp}.{theirs}"
+            if recorded in results and key not in results:
+                results[key] = results[recorded]
+                done[key] = recorded
+    return done
+
+
 def _map_views(results: Optional[dict]):
     """``map_limits(axis, entry)`` for the probed phase planes: the trajectory's range and the dead band."""
 
@@ -445,8 +465,9 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
         csv_path = ((find_results(results_dir) or results_dir / "results.csv") if results_dir.is_dir()
                     else results_dir)
         results = read_results_csv(csv_path)
-        require_columns(results, REQUIRED_COLUMNS, path=csv_path, purpose="the phase plane and the limit cycle")
         summary = _summary_for(csv_path)
+        mapped = _apply_mapping(results, summary)
+        require_columns(results, REQUIRED_COLUMNS, path=csv_path, purpose="the phase plane and the limit cycle")
         recorded_algorithm = (summary or {}).get("algorithm")
         if algorithm is not None and recorded_algorithm is not None and algorithm != recorded_algorithm:
             raise AnalysisInputError(f"the run was recorded with the {recorded_algorithm} algorithm "
@@ -454,6 +475,8 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
                                      "(it is for runs whose records do not say, e.g. libcosim's CSV)")
         params = loop_parameters_from_summary(summary, params)
         source = {"kind": "results", "path": str(csv_path), "summary_json": summary is not None}
+        if mapped:
+            source["mapping"] = mapped
         run_name = str((summary or {}).get("scenario") or (csv_path.parent.name if csv_path.stem == "results"
                                                            else csv_path.stem))
     params = params.with_overrides(k_p=k_p, k_d=k_d, k_db=k_db, T_q=T_q, J=J)

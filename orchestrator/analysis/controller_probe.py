@@ -101,11 +101,13 @@ class ControllerProbe:
     """
 
     def __init__(self, session: FmuSession, step: float) -> None:
-        session.require(CONTROLLER_INPUTS + CONTROLLER_OUTPUTS, "probing the controller")
+        # the references are optional: a controller without them regulates to zero, as the probe holds them
+        needed = [n for n in CONTROLLER_INPUTS if not n.endswith("_ref")]
+        session.require(tuple(needed) + CONTROLLER_OUTPUTS, "probing the controller")
         self.session = session
         self.h = float(step)
         self.evaluations = 0
-        session.set({n: 0.0 for n in CONTROLLER_INPUTS})
+        session.set({n: 0.0 for n in CONTROLLER_INPUTS if n in session.variables})
         session.save()
         self.declared = {}
         for i, x in enumerate(AXES):
@@ -408,7 +410,8 @@ def measure_describing_function(probe: ControllerProbe, axis: int, amplitudes, o
 
 
 def identify_controller(path: Path, parameters: Mapping[str, Any], step: float, *, component: str = "controller",
-                        options: ProbeOptions = ProbeOptions(), df_omegas=(0.1, 0.3, 1.0)) -> tuple[dict, "ControllerProbe"]:
+                        options: ProbeOptions = ProbeOptions(), df_omegas=(0.1, 0.3, 1.0),
+                        aliases: Optional[Mapping[str, str]] = None) -> tuple[dict, "ControllerProbe"]:
     """Probe a controller FMU and identify its law on every axis.
 
     Parameters
@@ -436,7 +439,7 @@ def identify_controller(path: Path, parameters: Mapping[str, Any], step: float, 
     ProbeError
         The FMU cannot be loaded, lacks the interface, or does not respond.
     """
-    session = FmuSession(path, component, parameters)
+    session = FmuSession(path, component, parameters, aliases=aliases)
     try:
         probe = ControllerProbe(session, step)
         identified = {}

@@ -72,6 +72,9 @@ class FmuSession:
         skipped and listed in :attr:`skipped_parameters`.
     start_time : float
         ``t0`` (s).
+    aliases : mapping, optional
+        Interface name -> the FMU's own name (a replacement's name mapping, recorded in the
+        run's ``summary.json``): the probe asks for ``phi`` and reaches the FMU's variable.
 
     Raises
     ------
@@ -80,7 +83,7 @@ class FmuSession:
     """
 
     def __init__(self, path: Path, component: str, parameters: Optional[Mapping[str, Any]] = None,
-                 start_time: float = 0.0) -> None:
+                 start_time: float = 0.0, aliases: Optional[Mapping[str, str]] = None) -> None:
         from fmpy import extract, read_model_description
 
         self.path = Path(path)
@@ -97,6 +100,9 @@ class FmuSession:
             raise ProbeError(component, f"{self.path} has no co-simulation interface")
         self.model_name = self.md.modelName
         self.variables = {v.name: v for v in self.md.modelVariables}
+        for ours, theirs in (aliases or {}).items():  # the interface's names onto the FMU's own
+            if theirs in self.variables and ours not in self.variables:
+                self.variables[ours] = self.variables[theirs]
         self.can_save = bool(self.md.coSimulation.canGetAndSetFMUstate)
         self.skipped_parameters = sorted(n for n in self.parameters if n not in self.variables)
         self.calls = 0

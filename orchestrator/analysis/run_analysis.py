@@ -69,6 +69,7 @@ class RunComponents:
     step: Optional[float] = None
     origin: str = ""
     notes: list = field(default_factory=list)
+    aliases: dict = field(default_factory=dict)  # component -> {interface name: the FMU's name} (a name mapping)
 
 
 def _split_parameters(flat: Mapping[str, Any]) -> dict:
@@ -98,12 +99,20 @@ def run_components(summary: Optional[Mapping[str, Any]], *, ssp: Optional[Path] 
     RunComponents
     """
     rc = RunComponents()
+    gone = []
     if summary:
+        system_file = summary.get("system_file")
         for name, comp in (summary.get("components") or {}).items():
             if isinstance(comp, Mapping) and comp.get("fmu"):
+                if isinstance(system_file, str) and not Path(comp["fmu"]).is_file():
+                    gone.append(name)  # an SSP's FMU, from the run's temporary folder: taken from the SSP again
+                    continue
                 rc.fmus[name] = Path(comp["fmu"])
                 rc.models[name] = comp.get("model")
         rc.parameters = _split_parameters(summary.get("parameters") or {})
+        for name, entry in (summary.get("mapping") or {}).items():
+            if isinstance(entry, Mapping) and isinstance(entry.get("variables"), Mapping):
+                rc.aliases[name] = dict(entry["variables"])
         rc.algorithm = summary.get("algorithm")
         rc.order = summary.get("order")
         step = summary.get("step_s", summary.get("step", summary.get("dt")))
@@ -112,8 +121,13 @@ def run_components(summary: Optional[Mapping[str, Any]], *, ssp: Optional[Path] 
         system = summary.get("system")
         if system == "reference" or (system is None and rc.fmus):
             rc.angle_source = "estimator" if "estimator" in rc.fmus else None
+        elif ssp is None and isinstance(system_file, str) and Path(system_file).is_file():
+            ssp = Path(system_file)
         elif isinstance(system, str) and ssp is None and Path(system).is_file():
             ssp = Path(system)
+        if gone and ssp is not None:
+            rc.notes.append(f"the run's FMUs ({', '.join(gone)}) were extracted from {ssp} into a temporary "
+                            "folder, since removed: taken from the SSP again")
     if ssp is not None:
         from ..ssp import read_ssp
 
@@ -204,7 +218,7 @@ def analyse_components(rc: RunComponents, results: Optional[Mapping[str, np.ndar
     if "controller" in rc.fmus:
         try:
             ctrl, probe = identify_controller(rc.fmus["controller"], rc.parameters.get("controller", {}), step,
-                                              options=options)
+                                              options=options, aliases=rc.aliases.get("controller"))
         except _PROBE_FAILURES as exc:
             out["not_analysed"].append({"component": "controller", "fmu": str(rc.fmus["controller"]),
                                         "what": "the control law (no map, no identified figures, no loop)",

@@ -384,7 +384,28 @@ def cmd_regress(args) -> int:
     if args.junit_xml is not None:
         _output_file(args.junit_xml, "--junit-xml", "regress.xml")
     cases = select_cases(args.path, baseline_dir=args.baselines)
+    if args.step_timeout is not None and not (args.step_timeout > 0 and math.isfinite(args.step_timeout)):
+        raise UsageError(f"--step-timeout {args.step_timeout!r} must be a positive number of seconds")
+    if args.isolate is not None and not args.isolate.strip(" ,"):
+        raise UsageError("--isolate names no component: give NAME,..., all or default")
     stopped = None
+
+    def hung(case, error, done) -> None:
+        # an in-process FMU stuck in its step cannot be interrupted: report what is done, then end here
+        from .regress import CaseReport
+
+        reports_so_far = done + [CaseReport(case, error=f"the run failed: {error}")]
+        if args.junit_xml is not None:
+            args.junit_xml.write_text(junit_xml(reports_so_far))
+        _print_regress(reports_so_far, args, failure_lines, format_table)
+        print(f"airbearing: error: case {case.name}: {error}; regress ends here (with --isolate that FMU's "
+              "process is ended instead, and the other cases run)", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        from .archives import remove_all_folders
+
+        remove_all_folders()
+        os._exit(EXIT_FAILED)
+
     with _StopRequests() as stops:  # Ctrl-C stops a case between two steps, never inside an FMU
         def progress(k: int, n: int, t: float) -> None:
             if stops.signal is not None:
@@ -392,7 +413,8 @@ def cmd_regress(args) -> int:
 
         try:
             reports = regress(cases, update=args.update, fmu_dir=args.fmu_dir,
-                              log=lambda line: print(line, file=sys.stderr), progress=progress)
+                              log=lambda line: print(line, file=sys.stderr), progress=progress,
+                              isolate=args.isolate, step_timeout=args.step_timeout, on_hang=hung)
         except RegressInterrupted as exc:
             reports, stopped = exc.reports, exc
     if args.junit_xml is not None:
@@ -970,6 +992,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--junit-xml", type=_path, default=None, metavar="FILE", help="write a JUnit XML report")
     r.add_argument("--table", action="store_true", help="print every check, passed or not, as a table")
     r.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs")
+    r.add_argument("--isolate", metavar="NAME,...|all|default",
+                   help="run these components' FMUs each in a worker process of its own (as simulate's): an FMU "
+                        "that crashes or hangs fails its case and the other cases run (default: those not built "
+                        "by this project, with the value default)")
+    r.add_argument("--step-timeout", type=float, metavar="SECONDS",
+                   help="longest wall time of an FMU call: an isolated FMU past it fails its case; for an "
+                        "in-process one the cases done are reported and the command exits with status 1")
     r.set_defaults(func=cmd_regress)
 
     c = sub.add_parser("campaign", help="run a scenario many times (seeds, grids, random draws) on Dask")

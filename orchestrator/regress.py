@@ -261,19 +261,22 @@ class CaseRun:
 
 
 def run_case(case: RegressionCase, fmu_dir: Optional[Path] = None,
-             progress: Optional[Callable[[int, int, float], None]] = None) -> CaseRun:
+             progress: Optional[Callable[[int, int, float], None]] = None, isolate=None,
+             step_timeout: Optional[float] = None, on_hang: Optional[Callable] = None) -> CaseRun:
     """Run a case's scenario (no plots) and collect the metrics and signals it compares.
 
     Errors building the system are raised; a failed simulation is returned with ``error`` set.
     ``progress(k, n, t)`` is called after every row (:func:`~orchestrator.experiment.run_scenario`:
-    a ``KeyboardInterrupt`` it raises stops the run between two steps and propagates).
+    a ``KeyboardInterrupt`` it raises stops the run between two steps and propagates);
+    ``isolate``, ``step_timeout`` and ``on_hang`` are ``run_scenario``'s (docs/isolation.md).
     """
     from .experiment import run_scenario
 
     start = _time.perf_counter()
     scenario = case_scenario(case, fmu_dir)
     with tempfile.TemporaryDirectory(prefix=f"airbearing_regress_{case.name}_") as tmp:
-        outcome = run_scenario(scenario, Path(tmp), fmu_dir=fmu_dir, plots=False, progress=progress)
+        outcome = run_scenario(scenario, Path(tmp), fmu_dir=fmu_dir, plots=False, progress=progress,
+                               isolate=isolate, step_timeout=step_timeout, on_hang=on_hang)
     if outcome.error is not None:
         return CaseRun({}, {}, outcome.summary, error=str(outcome.error),
                        wall_time_s=_time.perf_counter() - start)
@@ -713,7 +716,8 @@ class RegressInterrupted(KeyboardInterrupt):
 
 def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = False, fmu_dir: Optional[Path] = None,
             log: Optional[Callable[[str], None]] = None,
-            progress: Optional[Callable[[int, int, float], None]] = None) -> list[CaseReport]:
+            progress: Optional[Callable[[int, int, float], None]] = None, isolate=None,
+            step_timeout: Optional[float] = None, on_hang: Optional[Callable] = None) -> list[CaseReport]:
     """Run cases and compare with (or, with ``update``, rewrite) their baselines.
 
     Parameters
@@ -730,6 +734,12 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
     progress : callable, optional
         ``progress(k, n, t)`` after every row of a case's run; a ``KeyboardInterrupt`` it raises
         (the command line's stop request) stops the run between two steps.
+    isolate, step_timeout : optional
+        As ``airbearing simulate``'s (docs/isolation.md): an isolated FMU that crashes or hangs
+        past ``step_timeout`` fails its case, and the other cases run.
+    on_hang : callable, optional
+        ``on_hang(case, error, reports)`` from the watchdog when an in-process FMU's step has run
+        past ``step_timeout`` (it cannot be interrupted: the command line reports and ends there).
 
     Returns
     -------
@@ -754,7 +764,9 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
             log(f"running {case.name}" + (f": {case.description}" if case.description else ""))
         start = _time.perf_counter()
         try:
-            reports.append(_regress_case(case, update, fmu_dir, progress))
+            hung = (None if on_hang is None else
+                    lambda error, case=case, done=list(reports): on_hang(case, error, done))
+            reports.append(_regress_case(case, update, fmu_dir, progress, isolate, step_timeout, hung))
         except KeyboardInterrupt as exc:
             text = str(exc) or "interrupted"
             reports.append(CaseReport(case, error=f"{text}: the run was stopped", wall_time_s=_time.perf_counter()
@@ -767,7 +779,8 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
     return reports
 
 
-def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None) -> CaseReport:
+def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None, isolate=None,
+                  step_timeout=None, on_hang=None) -> CaseReport:
     try:
         baseline = read_baseline(case)
     except RegressionError:
@@ -776,7 +789,7 @@ def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path], p
         baseline = None  # --update makes it again: a damaged baseline is what it is for
     if baseline is None and not update:  # nothing to compare with: do not run
         return compare_case(case, CaseRun({}, {}, {}), None)
-    run = run_case(case, fmu_dir, progress)
+    run = run_case(case, fmu_dir, progress, isolate, step_timeout, on_hang)
     report = compare_case(case, run, baseline)
     if update and run.error is None:
         problem = _unmatched(case, run)

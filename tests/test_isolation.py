@@ -481,3 +481,35 @@ def test_an_isolated_run_stopped_by_a_signal_leaves_no_process_and_no_file(fmu_d
         time.sleep(0.1)
     assert _processes_under(tmp) == []
     assert sorted(p.name for p in tmp.iterdir()) == []
+
+
+def test_regress_isolates_a_case_whose_fmu_hangs_or_crashes_and_runs_the_others(iso_fmus, tmp_path):
+    """regress had no timeout and no isolation: a case whose FMU hangs blocked it for ever, and one whose FMU
+    crashes the process ended it with no report. With --isolate default --step-timeout 5, the hanging and the
+    crashing FMU (another tool's) each fail their own case with one line, the good case passes, the JUnit
+    report holds all three, and no worker outlives the command."""
+    import xml.etree.ElementTree as ET
+
+    from orchestrator.master import SimulationOptions
+    from orchestrator.ssp import write_ssp
+
+    write_ssp(with_failing(iso_fmus, False, "crash", "none"), tmp_path / "chain.ssp",
+              SimulationOptions(stop_time=1.0, step=0.1), name="chain")
+    names = ("crash", "good", "hang")
+    for name in names:  # the baselines of the good chain first
+        (tmp_path / f"regress_{name}.toml").write_text('scenario = "chain.ssp"\n')
+    base = [sys.executable, "-m", "orchestrator.cli", "regress", str(tmp_path)]
+    proc = subprocess.run(base + ["--update"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for name, mode in (("crash", "segfault"), ("hang", "hang")):
+        (tmp_path / f"regress_{name}.toml").write_text(f'scenario = "chain.ssp"\nset = {{ "bad.mode" = "{mode}" }}\n')
+    junit = tmp_path / "report.xml"
+    proc = subprocess.run(base + ["--isolate", "default", "--step-timeout", "5", "--junit-xml", str(junit)],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "pass good" in proc.stdout
+    assert "component 'bad': fmi2DoStep did not return within the step timeout of 5 s" in proc.stdout
+    assert "FAIL crash" in proc.stdout and "FAIL hang" in proc.stdout and "Traceback" not in proc.stderr
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert suite.get("tests") == "3"
+    assert _workers() == []

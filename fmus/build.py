@@ -203,6 +203,10 @@ def build_fmu(component: str, dest_dir: Path | str | None = None, runtime: str =
     return target
 
 
+#: the author our slaves declare (fmus/*/slave.py): how a build of ours is told from another tool's FMU
+PROJECT_AUTHOR = "airbearing project"
+
+
 def ensure_built(dest_dir: Path | str | None = None, components: tuple[str, ...] | None = None,
                  force: bool = False) -> dict[str, Path]:
     """Build the FMUs that are missing or older than their sources.
@@ -228,5 +232,24 @@ def ensure_built(dest_dir: Path | str | None = None, components: tuple[str, ...]
         fmu = dest_dir / f"{spec.model_name}.fmu"
         stamp = dest_dir / f"{spec.model_name}.sha"
         fresh = fmu.exists() and stamp.exists() and stamp.read_text().strip() == source_hash(spec)
+        if fmu.exists() and not stamp.exists() and not _ours(fmu):
+            # a file of the same name that no build of ours made (another tool's FMU, a user's controller)
+            raise BuildError(f"{fmu} was not built here (it is not one of this project's FMUs, and there is no "
+                             f"{stamp.name} beside it): the build would overwrite it; move it, or give another "
+                             "build folder (--fmu-dir) for the project's FMUs")
         out[component] = fmu if (fresh and not force) else build_fmu(component, dest_dir)
     return out
+
+
+def _ours(fmu: Path) -> bool:
+    """Whether ``fmu``'s model description names this project as its author (a build of ours, copied)."""
+    import re
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(fmu) as archive:
+            text = archive.read("modelDescription.xml").decode("utf-8", "replace")
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return False
+    match = re.search(r'<fmiModelDescription[^>]*\sauthor="([^"]*)"', text)
+    return bool(match) and match.group(1) == PROJECT_AUTHOR

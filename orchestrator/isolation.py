@@ -39,6 +39,8 @@ import sys
 import tempfile
 from typing import Iterable, Optional, Union
 
+from fmus.build import PROJECT_AUTHOR  # the author our slaves declare: our FMUs told from others'
+
 from . import isolation_worker as wire
 from .errors import FmuLoadError, IsolatedFmuError, StepError, UnknownComponentError, suggest
 from .model_description import FmuInfo
@@ -50,8 +52,6 @@ __all__ = ["IsolatedSlave", "WorkerProcess", "apply_isolation", "built_by_this_p
 
 #: seconds a worker may take to start (a fresh interpreter importing numpy and fmpy)
 START_TIMEOUT_S = 60.0
-#: the ``author`` of the model descriptions of the FMUs this project builds (fmus/*/slave.py)
-PROJECT_AUTHOR = "airbearing project"
 
 
 class WorkerProcess:

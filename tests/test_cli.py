@@ -171,3 +171,32 @@ def test_bad_scenario_file_is_one_line(run, tmp_path):
 def test_validate_reports_no_problems(run, built_fmus):
     code, out, err = run("validate", str(built_fmus["estimator"]))
     assert code == 0 and "no problems" in out
+
+
+def test_a_build_folder_holding_a_users_fmu_of_the_same_name_is_not_overwritten(tmp_path, fmu_dir, built_fmus,
+                                                                                capsys):
+    """--fmu-dir naming a folder where a user keeps their own controller as BangBangController.fmu: the build
+    overwrote it silently with ours, and the run was of the built-in controller. It is now refused, naming
+    the file; our own FMUs copied there (no .sha stamp beside them) are recognised and rebuilt or kept."""
+    import shutil
+
+    from orchestrator.cli import main
+
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    theirs = Path(__file__).parent.parent.parent / "shared" / "data" / "reference-fmus" / "Stair.fmu"
+    if not theirs.is_file():
+        pytest.skip("the Reference FMUs are not at hand")
+    shutil.copyfile(theirs, folder / "BangBangController.fmu")
+    before = (folder / "BangBangController.fmu").read_bytes()
+    assert main(["simulate", "--fmu-dir", str(folder), "--stop-time", "1", "--out", str(tmp_path / "o"),
+                 "--no-plots"]) == 1
+    err = capsys.readouterr().err
+    assert f"{folder / 'BangBangController.fmu'} was not built here" in err and "give another build folder" in err
+    assert (folder / "BangBangController.fmu").read_bytes() == before
+    ours = tmp_path / "copied"
+    ours.mkdir()
+    for fmu in built_fmus.values():
+        shutil.copyfile(fmu, ours / fmu.name)
+    assert main(["simulate", "--fmu-dir", str(ours), "--stop-time", "1", "--out", str(tmp_path / "o2"),
+                 "--no-plots"]) == 0

@@ -873,8 +873,9 @@ def _bench_defaults():
     return BenchOptions()
 
 
-def add_run_options(p: argparse.ArgumentParser) -> None:
-    """The options that shape a run, with the same names, types, units and defaults in every subcommand."""
+def add_run_options(p: argparse.ArgumentParser, mapping: bool = True) -> None:
+    """The options that shape a run, with the same names, types, units and defaults in every subcommand
+    (``mapping`` False: the subcommand cannot apply a name mapping, and its help does not offer one)."""
     p.add_argument("--stop-time", type=float, metavar="S", help="stop time in s (default the scenario's)")
     p.add_argument("--step", type=float, metavar="S", help="communication step in s (default the scenario's, 0.05)")
     p.add_argument("--seed", type=int, metavar="N", help="the run's seed, 0 .. 2147483647 (docs/scenarios.md)")
@@ -884,7 +885,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replace", action="append", metavar="NAME=PATH.fmu",
                    help="swap a component for another FMU with the same interface")
     p.add_argument("--mapping", action="append", metavar="NAME=MAP.toml",
-                   help="name-mapping file for a replacement whose variable names differ")
+                   help="name-mapping file for a replacement whose variable names differ" if mapping else
+                   argparse.SUPPRESS)
     p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE",
                    help="override a parameter: SI, or with a unit ('1 deg', '-3 deg/s', '0.5 s')")
     p.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs (default build/fmus)")
@@ -1014,7 +1016,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the most runs (and grid points) a campaign holds, checked before it starts "
                    "(default 100 000: orchestrator.campaign.design.MAX_RUNS)")
     c.add_argument("--campaign-seed", type=int, default=0, help="seed of the random draws (default 0)")
-    add_run_options(c)
+    add_run_options(c, mapping=False)  # campaigns refuse name mappings (orchestrator/campaign/execute.py)
     c.add_argument("--workers", type=int, default=2, help="local Dask worker processes (0: in this process)")
     c.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on an existing Dask cluster")
     c.add_argument("--no-reuse", action="store_true", help="load the FMUs again for every run (without it, this project's FMUs are "

@@ -379,11 +379,20 @@ def cmd_docs(args) -> int:
 
 
 def cmd_regress(args) -> int:
-    from .regress import RegressInterrupted, failure_lines, format_table, junit_xml, regress, select_cases
+    from .regress import (CaseFileError, RegressInterrupted, failure_lines, format_table, junit_file_error, junit_xml,
+                          regress, select_cases)
 
     if args.junit_xml is not None:
         _output_file(args.junit_xml, "--junit-xml", "regress.xml")
-    cases = select_cases(args.path, baseline_dir=args.baselines)
+    try:
+        cases = select_cases(args.path, baseline_dir=args.baselines)
+    except CaseFileError as exc:  # no case runs: the report says so (an earlier one would show its results)
+        if args.junit_xml is not None:
+            import re
+
+            named = re.match(r"case file (.+?): ", str(exc))
+            args.junit_xml.write_text(junit_file_error(named.group(1) if named else "case files", str(exc)))
+        raise
     if args.step_timeout is not None and not (args.step_timeout > 0 and math.isfinite(args.step_timeout)):
         raise UsageError(f"--step-timeout {args.step_timeout!r} must be a positive number of seconds")
     if args.isolate is not None and not args.isolate.strip(" ,"):

@@ -627,7 +627,9 @@ def compare_case(case: RegressionCase, run: CaseRun, baseline: Optional[Baseline
                                        note="the run no longer reports it"))
         else:
             delta, ok = _compare_value(tol, stored[key], run.metrics[key])
-            report.checks.append(Check(case.name, "metric", key, stored[key], run.metrics[key], delta, tol.label, ok))
+            text = isinstance(stored[key], str) or isinstance(run.metrics[key], str)  # compared exactly
+            report.checks.append(Check(case.name, "metric", key, stored[key], run.metrics[key], delta,
+                                       "text: exact" if text else tol.label, ok))
     if case.signals_compare:
         if baseline.signals is None:
             report.checks.append(Check(case.name, "signal", "(all)", "(absent)", "-", None, "-", False,
@@ -836,6 +838,32 @@ def format_table(reports: Iterable[CaseReport], failures_only: bool = False) -> 
     return "\n".join([line(header), line(tuple("-" * w for w in widths))] + [line(r) for r in rows])
 
 
+def _dotted_folder(path: Path) -> str:
+    """A case file's folder as a dotted name (relative to the working folder when inside it), as pytest
+    names a test's module: ``tests.systests``."""
+    folder = Path(path).resolve().parent
+    try:
+        folder = folder.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return ".".join(part for part in folder.parts if part not in ("/", "")) or "."
+
+
+def junit_file_error(path, message: str, suite: str = "airbearing.regress") -> str:
+    """A JUnit XML report of one ``error``: a case file that could not be read, so that no case ran (an earlier
+    run's report left in place would show its results as this run's)."""
+    clean = _xml_text
+    root = ET.Element("testsuites", {"name": suite, "tests": "1", "failures": "0", "errors": "1", "time": "0.000"})
+    ts = ET.SubElement(root, "testsuite", {"name": suite, "tests": "1", "failures": "0", "errors": "1",
+                                           "skipped": "0", "time": "0.000"})
+    tc = ET.SubElement(ts, "testcase", {"classname": suite, "name": clean(Path(str(path)).name), "time": "0.000",
+                                        "file": clean(str(path))})
+    el = ET.SubElement(tc, "error", {"message": clean(message), "type": "CaseFileError"})
+    el.text = clean(message + "\nno case was run")
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
 def _xml_text(text: str) -> str:
     """``text`` with the characters XML 1.0 does not allow (controls but tab and newline, lone surrogates,
     U+FFFE/U+FFFF) written as ``\\xNN`` / ``\\uNNNN``, so that a CI server can read the report."""
@@ -858,8 +886,12 @@ def junit_xml(reports: Sequence[CaseReport], suite: str = "airbearing.regress") 
                                      "errors": str(errors), "time": f"{total:.3f}"})
     ts = ET.SubElement(root, "testsuite", {"name": suite, "tests": str(len(reports)), "failures": str(failures),
                                            "errors": str(errors), "skipped": "0", "time": f"{total:.3f}"})
+    names = [r.case.name for r in reports]
     for rep in reports:
-        attrs = {"classname": suite, "name": clean(rep.case.name), "time": f"{rep.wall_time_s:.3f}"}
+        classname = suite
+        if names.count(rep.case.name) > 1 and rep.case.path is not None:  # CI servers key on classname + name
+            classname = f"{suite}.{_dotted_folder(rep.case.path)}"
+        attrs = {"classname": clean(classname), "name": clean(rep.case.name), "time": f"{rep.wall_time_s:.3f}"}
         if rep.case.path is not None:
             attrs["file"] = clean(str(rep.case.path))
         tc = ET.SubElement(ts, "testcase", attrs)

@@ -522,3 +522,33 @@ def test_a_stopped_regress_reports_the_cases_done_and_blames_no_fmu(lab, built_f
     suite = ET.parse(junit).getroot().find("testsuite")
     assert suite.get("tests") == "2" and suite.get("errors") == "1"
     assert [tc.get("name") for tc in suite.findall("testcase")] == ["a", "b"]
+
+
+def test_a_bad_case_file_replaces_an_earlier_junit_report_and_same_named_cases_are_told_apart(lab, capsys,
+                                                                                               monkeypatch):
+    """A case file that cannot be read stops regress before any case: the JUnit file of an earlier run stayed
+    in place, and a CI server showed its results as this run's. It is now a report of one error naming the
+    file. Two cases of one name in different folders had the same classname and name in the report; they now
+    carry their folders."""
+    import xml.etree.ElementTree as ET
+
+    from orchestrator.regress import CaseReport, junit_xml, select_cases
+
+    junit = lab / "report.xml"
+    junit.write_text("<testsuites><testsuite name='old' tests='5'/></testsuites>")
+    _write(lab / "cases" / "regress_typo.toml", 'scenario = "../scenarios/short.toml"\ndescripton = "x"\n')
+    assert main(["regress", str(lab / "cases"), "--junit-xml", str(junit)]) == 1
+    assert "unknown key(s) descripton" in capsys.readouterr().err
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert suite.get("errors") == "1" and suite.find("testcase").get("name") == "regress_typo.toml"
+    assert "no case was run" in suite.find("testcase/error").text
+    (lab / "cases" / "regress_typo.toml").unlink()
+    for sub in ("a", "b"):
+        _write(lab / "nest" / sub / "regress_same.toml", 'scenario = "../../scenarios/short.toml"\n')
+    monkeypatch.chdir(lab)
+    cases = select_cases([str(lab / "nest")])
+    root = ET.fromstring(junit_xml([CaseReport(c) for c in cases]).split("\n", 1)[1])
+    assert [tc.get("classname") for tc in root.iter("testcase")] == ["airbearing.regress.nest.a",
+                                                                     "airbearing.regress.nest.b"]
+    alone = ET.fromstring(junit_xml([CaseReport(cases[0])]).split("\n", 1)[1])
+    assert [tc.get("classname") for tc in alone.iter("testcase")] == ["airbearing.regress"]  # unchanged when unique

@@ -1062,6 +1062,15 @@ def test_unix_time_stamps_through_the_player_fmu(tmp_path, fmu_dir, player_and_e
     assert not runs[1].summary["timing"].get("regridded")
     a, b = (np.loadtxt(tmp_path / n / "results.csv", delimiter=",", skiprows=1) for n in ("plain", "late"))
     assert np.array_equal(a[:, 1:], b[:, 1:])
+    # a 50-Hz logger's UNIX time (1.7e9 + k * 0.02 s, as a logger writes it: exact only to the 2.4e-7 s a double
+    # resolves there) is uniform too: it was called "jittered by up to 0.000238 ms" and refused by the FMU
+    rec50 = synthesize_recording(duration_s=4.0, still_s=2.0, sample_rate=50.0, seed=1)
+    unix = dataclasses.replace(rec50, time=1.7e9 + np.arange(len(rec50.time)) * 0.02)
+    timing = unix.timing()
+    assert timing["uniform"] and 1e-7 < timing["max_step_deviation_s"] < 1e-6
+    fed = run_bench(write_recording_csv(tmp_path / "unix.csv", unix), tmp_path / "unix", options, fmu_dir=fmu_dir,
+                    plots=False)
+    assert not fed.summary["timing"].get("regridded") and fed.summary["status"] == "ok"
 
 
 @pytest.mark.integration

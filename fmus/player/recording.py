@@ -138,13 +138,15 @@ class Recording:
         dict
             ``sample_rate_hz``, ``period_s`` (median step), ``max_step_deviation_s`` (largest
             ``|diff(time) - period|``), ``uniform`` (deviation below 1e-6 of the period, or
-            1 us), ``duration_s``.
+            1 ns, or four times the resolution of a double at the largest stamp: UNIX-time stamps
+            such as 1.7e9 s are exact only to 2.4e-7 s), ``duration_s``.
         """
         d = np.diff(self.time)
         period = float(np.median(d)) if d.size else math.nan
         dev = float(np.max(np.abs(d - period))) if d.size else 0.0
+        resolution = 4.0 * float(np.spacing(np.max(np.abs(self.time)))) if d.size else 0.0
         return {"sample_rate_hz": 1.0 / period, "period_s": period, "max_step_deviation_s": dev,
-                "uniform": bool(dev <= max(1e-6 * period, 1e-9)),
+                "uniform": bool(dev <= max(1e-6 * period, 1e-9, resolution)),
                 "duration_s": float(self.time[-1] - self.time[0]) if d.size else 0.0}
 
 

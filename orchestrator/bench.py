@@ -616,7 +616,7 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     if se > 0.2 * max(1.0, abs(scale)):
         return out
     out["scale"] = scale
-    if scale < -0.25:  # the other way round: not a unit, an axis
+    if scale < -0.25 or scale + 3.0 * se < 0.0:  # the other way round (clearly below 0): not a unit, an axis
         out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
                                "much as the gyro says: the other way round, as with a gyro axis of the wrong sign, "
                                "swapped axes (another handedness) or the sensors in other axes than the gyro; check "
@@ -632,7 +632,47 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
                                "to rad/s")
     elif scale > 4.0:
         out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
-                               "much as the gyro says (57 for a gyro in rad/s read as deg/s): check gyro_unit")
+                               "much as the gyro says (57 for a gyro in rad/s read as deg/s): check gyro_unit, or "
+                               "whether the gyro saturates (its range is exceeded while the table turns)")
+    return out
+
+
+#: a rate no MEMS gyro reads (rad/s; about 4000 deg/s, twice the largest common range): a corrupt sample
+GYRO_IMPLAUSIBLE = 70.0
+
+
+def gyro_range_check(rec: Recording, min_flat: int = 5, flat_fraction: float = 1e-3) -> list[str]:
+    """Warnings for a gyro that saturates or holds corrupt samples, which no other check sees (the estimate is
+    wrong while it lasts, silently: trial 07 clipped at 500 deg/s gave 85.7 deg of error instead of 1.74).
+
+    An axis *saturates* when at least ``min_flat`` samples, and ``flat_fraction`` of them, sit at its largest
+    magnitude, and that is well above its noise (20 times it, and 0.05 rad/s: a flat top at the sensor's range;
+    real motion is not flat there, and a still table's quantised noise is not a range); a sample beyond
+    :data:`GYRO_IMPLAUSIBLE` rad/s is *corrupt* (no MEMS gyro reads it).
+    """
+    out = []
+    g = np.asarray(rec.gyro, dtype=float)
+    for j, axis in enumerate("xyz"):
+        col = g[:, j]
+        finite = np.isfinite(col)
+        if not finite.any():
+            continue
+        mag = np.abs(col[finite])
+        top = float(mag.max())
+        if top > GYRO_IMPLAUSIBLE:
+            row = int(np.flatnonzero(finite)[int(np.argmax(mag))])
+            out.append(f"gyro_{axis}: {col[row]:.3g} rad/s in data row {row + 1}, beyond any MEMS gyro's range "
+                       f"({GYRO_IMPLAUSIBLE:g} rad/s): a corrupt sample? The estimate turns with it; replace such "
+                       "samples with nan (a missing sample, held over) or check the gyro_unit")
+            continue
+        at_top = int(np.count_nonzero(mag >= top * (1.0 - 1e-12))) if top > 0.0 else 0
+        steps = np.abs(np.diff(col[finite]))
+        noise = 1.4826 * float(np.median(steps)) / math.sqrt(2.0) if steps.size else 0.0
+        # a flat top well above the noise (a still table's coarse quantisation repeats its few levels: not a range)
+        if top > max(20.0 * noise, 0.05) and at_top >= max(min_flat, flat_fraction * mag.size):
+            out.append(f"gyro_{axis}: {at_top} samples sit at its largest magnitude, {top:.4g} rad/s "
+                       f"({math.degrees(top):.4g} deg/s): the gyro saturates there (a flat top at its range), and the "
+                       "attitude is wrong while it does; use a sensor range above the table's rates")
     return out
 
 
@@ -935,7 +975,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     gyro_check = gyro_scale_check(rec)
     field_warnings = (list((rec.meta or {}).get("_header_warnings", [])) + rate_warnings
                       + accelerometer_check(rec, al) + magnetometer_check(rec, al)
-                      + gyro_check["warnings"] + field_warnings)
+                      + gyro_range_check(rec) + gyro_check["warnings"] + field_warnings)
     params = estimator_parameters(rec, options, al)
     h = timing["period_s"]
     n = len(rec)
@@ -987,9 +1027,8 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
                                              "mag_gate_samples", "mag_dev_deadband", "mag_dev_deadband_dip",
                                              "mag_innovation_gate")}
         | {"gyro_timing": gyro_timing(rec, options)} | _sigmas_used(params)
-        # what the run's measurement does not use is not reported as used
-        | ({"mag_mode": f"not used ({params['measurement']} measurement; {params['mag_mode']} given)"}
-           if params["measurement"] != "vectors" else {}),
+        # what the run's variant and measurement do not use is not reported as used
+        | _not_used(params),
         "preset_adapted": _adaptation_report(rec, options, al),
         "alignment": align_report,
         "reference_field": field_report,
@@ -1064,6 +1103,29 @@ def _bench_columns(columns: dict, rec: Recording) -> dict:
         columns["bench.err_heading_deg"] = heading * _DEG
         columns["bench.err_inclination_deg"] = inclination * _DEG
     return columns
+
+
+#: estimator parameters only the vectors measurement uses (the field and accelerometer weighting, its MEKF options)
+_VECTORS_ONLY = ("mag_mode", "acc_norm_weight", "mag_dev_weight", "mag_dev_samples", "acc_lp_samples", "acc_lp_filter",
+                 "mag_ref_samples", "mag_gate_norm", "mag_gate_dip", "mag_gate_samples", "mag_dev_deadband",
+                 "mag_dev_deadband_dip", "mag_innovation_gate", "heading_decoupled", "rest_acc")
+#: estimator parameters only the MEKF uses (fmus.estimator.ekf.FilterConfig)
+_MEKF_ONLY = ("bias_model", "bias_tau", "rest_rate", "rest_samples", "rest_sigma", "rest_acc", "heading_decoupled",
+              "gyro_scale_sigma", "acc_lp_samples", "acc_lp_filter", "mag_ref_samples", "mag_gate_norm", "mag_gate_dip",
+              "mag_gate_samples", "mag_dev_deadband", "mag_dev_deadband_dip", "mag_innovation_gate")
+
+
+def _not_used(params: dict) -> dict:
+    """The estimator parameters the run's variant or measurement leaves unused, each ``"not used (why; X given)"``:
+    summary.json records what was really used (under accmag, mag_dev_weight 5 and 0 give the same run)."""
+    out = {}
+    for name in _VECTORS_ONLY:
+        if params["measurement"] != "vectors" and name in params:
+            out[name] = f"not used ({params['measurement']} measurement; {params[name]} given)"
+    for name in _MEKF_ONLY:
+        if params["variant"] != "MEKF" and name in params and name not in out:
+            out[name] = f"not used ({params['variant']}: an MEKF parameter; {params[name]} given)"
+    return out
 
 
 def _body_to_reference(columns: dict, rec: Recording) -> tuple[np.ndarray, np.ndarray]:

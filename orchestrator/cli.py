@@ -663,8 +663,15 @@ def cmd_bench(args) -> int:
         if stops.signal is not None:
             stops.check()
 
+    import warnings
+
+    import numpy as np
+
     try:
-        with stops:
+        # numpy's RuntimeWarnings on the non-finite samples a recording may hold (inf gaps, 1e300 spikes, NaN
+        # reference rows) are not for the user: the bench says what it skipped; its own warnings are its lines
+        with stops, warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
             outcome = run_bench(args.recording, out, options, fmu_dir=args.fmu_dir, plots=not args.no_plots,
                                 observer=progress)
     except BenchError as exc:

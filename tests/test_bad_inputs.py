@@ -46,6 +46,23 @@ def _recording_in_degrees(path: Path) -> Path:
     return write_recording_csv(path, dataclasses.replace(rec, gyro=np.degrees(rec.gyro)))
 
 
+def _write_bytes(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def _transposed_mat(path: Path) -> Path:
+    """A BROAD-like .mat whose sensor arrays are 3 x n (another tool's export, transposed)."""
+    from scipy.io import savemat
+
+    n = 50
+    import numpy as np
+
+    savemat(path, {"imu_gyr": np.zeros((3, n)), "imu_acc": np.zeros((3, n)), "imu_mag": np.zeros((3, n)),
+                   "opt_quat": np.zeros((4, n)), "movement": np.zeros(n), "sampling_rate": 100.0})
+    return path
+
+
 def _recording_variant(path: Path, change) -> Path:
     """The shipped example recording with its text changed by ``change(text)`` (another tool's way of writing it)."""
     return _write(path, change((ROOT / "orchestrator" / "recordings" / "example.csv").read_text()))
@@ -374,6 +391,12 @@ CASES = [
     ("bench-clock-in-ms", ["bench", "{tmp}/rec.csv", "--out", "{tmp}/o", "--fmu-dir", "{fmus}", "--no-plots"],
      lambda t: _recording_variant(t / "rec.csv", _clock_in_ms), 0,
      r"warning: recording: 0.05 Hz, a sample every 20 s.*'# time_unit: ms'"),
+    ("bench-gzip", ["bench", "{tmp}/rec.csv.gz", "--out", "{tmp}/o"],
+     lambda t: _write_bytes(t / "rec.csv.gz", gzip.compress(
+         (ROOT / "orchestrator" / "recordings" / "example.csv").read_bytes())), 1,
+     r"rec.csv.gz: gzip-compressed, not a CSV text file: decompress it first \(gunzip\)"),
+    ("bench-mat-transposed", ["bench", "{tmp}/t.mat", "--out", "{tmp}/o"], lambda t: _transposed_mat(t / "t.mat"), 1,
+     r"imu_gyr is 3 x 50 where a BROAD trial has n x 3, n >= 2 samples \(transposed\?"),
     ("bench-workbook", ["bench", "{tmp}/rec.xlsx", "--out", "{tmp}/o"],
      lambda t: _zip(t / "rec.xlsx", {"xl/workbook.xml": "<workbook/>"}), 1,
      r"rec.xlsx: a zip archive .*export it as CSV"),

@@ -1181,3 +1181,47 @@ def test_the_error_split_does_not_depend_on_the_recordings_quaternion_convention
         out_a.summary["accuracy"]["inclination_rmse_deg"])
     # each file's own convention in its bench.q columns: the vector parts of one are those of the other negated
     np.testing.assert_allclose(out_b.columns["bench.q_x"], -out_a.columns["bench.q_x"], atol=1e-12)
+
+
+def test_a_saturated_or_corrupt_gyro_is_warned_of():
+    """A gyro clipped at its range (trial 07 at 500 deg/s: 85.7 deg of error instead of 1.74) or holding a corrupt
+    sample (1e30 rad/s: 59 deg) gave no warning at all; each is now named with its axis and rows. A still table's
+    coarsely quantised gyro (a few levels, repeated) and the synthetic recordings are not called saturated."""
+    import dataclasses
+
+    from orchestrator.bench import gyro_range_check
+
+    rec = synthesize_recording(duration_s=20.0, still_s=2.0, sample_rate=100.0, seed=3)
+    assert gyro_range_check(rec) == []
+    top = 0.5 * float(np.max(np.abs(rec.gyro[:, 2])))
+    clipped = dataclasses.replace(rec, gyro=np.clip(rec.gyro, -top, top))
+    warned = gyro_range_check(clipped)
+    assert any(w.startswith("gyro_z: ") and "samples sit at its largest magnitude" in w and "saturates" in w
+               for w in warned), warned
+    spiked = rec.gyro.copy()
+    spiked[700, 1] = 1e30
+    warned = gyro_range_check(dataclasses.replace(rec, gyro=spiked))
+    assert warned == [f"gyro_y: 1e+30 rad/s in data row 701, beyond any MEMS gyro's range (70 rad/s): a corrupt "
+                      "sample? The estimate turns with it; replace such samples with nan (a missing sample, held "
+                      "over) or check the gyro_unit"]
+    rng = np.random.default_rng(1)
+    still = dataclasses.replace(rec, gyro=np.round(rng.normal(0.0, 0.002, rec.gyro.shape) / 0.001) * 0.001)
+    assert gyro_range_check(still) == []
+
+
+def test_what_the_variant_and_measurement_leave_unused_is_said_so_in_the_summary(tmp_path, fmu_dir,
+                                                                                 player_and_estimator):
+    """summary.json listed mag_dev_weight 5 under accmag (the same run as 0) and the MEKF's rest detection,
+    low-pass and heading options for FKEqb as the estimator's parameters; each is now "not used (why; X given)",
+    and what is used keeps its value."""
+    from fmus.player.recording import write_recording_csv
+
+    rec = write_recording_csv(tmp_path / "r.csv", synthesize_recording(duration_s=4.0, still_s=2.0, seed=2))
+    est = run_bench(rec, tmp_path / "a", BenchOptions(variant="FKEqb", measurement="accmag", tuning="document",
+                                                      mag_dev_weight=5.0), fmu_dir=fmu_dir, plots=False).summary["estimator"]
+    assert est["mag_dev_weight"] == "not used (accmag measurement; 5.0 given)"
+    assert est["rest_rate"].startswith("not used (FKEqb: an MEKF parameter;")
+    assert est["heading_decoupled"].startswith("not used (accmag measurement;")
+    assert est["variant"] == "FKEqb" and est["q_noise"] == "density"
+    est = run_bench(rec, tmp_path / "b", BenchOptions(), fmu_dir=fmu_dir, plots=False).summary["estimator"]
+    assert not any("not used" in str(v) for v in est.values()), est  # the default uses all it records

@@ -232,7 +232,8 @@ def tuning_sigmas(tuning: str, variant: str) -> TuningSigmas:
     if variant == "MEKF" and "MEKF" not in table:
         return mekf_sigmas(table["FKEqb"])
     if variant not in table:
-        raise ParameterError("variant", variant, "one of " + ", ".join(table))
+        known = list(table) + (["MEKF"] if "MEKF" not in table else [])  # (the MEKF's sigmas come from FKEqb's)
+        raise ParameterError("variant", variant, "one of " + ", ".join(known))
     return table[variant]
 
 

@@ -249,6 +249,8 @@ def _header(path: Path) -> tuple[dict, list[str], int]:
                 "a zip archive, not a CSV text file: unzip it and name the recording in it" if suffix == ".zip" else
                 "a zip archive (a spreadsheet workbook such as .xlsx?), not a CSV text file: export it as CSV")
         raise RecordingError(f"{path}: {what}")
+    if head.startswith(b"\x1f\x8b"):
+        raise RecordingError(f"{path}: gzip-compressed, not a CSV text file: decompress it first (gunzip)")
     if head.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise RecordingError(f"{path}: UTF-16 text: save the CSV as UTF-8")
     if b"\x00" in head:
@@ -500,7 +502,12 @@ def read_broad_mat(path: Union[str, Path]) -> Recording:
         fs = math.nan
     if not (math.isfinite(fs) and fs > 0.0):
         raise RecordingError(f"{path}: sampling_rate {d['sampling_rate']!r} is not a rate in Hz (a number > 0)")
-    n = len(d["imu_gyr"])
+    gyr = np.shape(d["imu_gyr"])
+    if len(gyr) != 2 or gyr[1] != 3 or gyr[0] < 2:  # the samples are the rows: n x 3
+        hint = " (transposed? a BROAD trial has one row per sample)" if len(gyr) == 2 and gyr[0] == 3 else ""
+        raise RecordingError(f"{path}: imu_gyr is {' x '.join(map(str, gyr)) or 'a scalar'} where a BROAD trial "
+                             f"has n x 3, n >= 2 samples{hint}")
+    n = gyr[0]
     for key, width in (("imu_gyr", 3), ("imu_acc", 3), ("imu_mag", 3), ("opt_quat", 4), ("movement", None)):
         shape = np.shape(d[key])
         if shape != ((n, width) if width else (n,)):

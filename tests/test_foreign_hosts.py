@@ -316,3 +316,47 @@ def test_fmusim_runs_each_fmu_like_fmpy(fmusim, built_fmus, component, tmp_path)
         want = [f"{x:.16g}" for x in reference[:, j]]
         differ = [t for t, g, w in zip(times, got, want) if g != w]
         assert not differ, f"{component}.{variable.name}: fmusim and fmpy differ first at t = {differ[0]}"
+
+
+def test_a_python_host_without_numpy_is_told_which_python_to_install_it_in(built_fmus, tmp_path):
+    """In a Python host the FMU runs in the host's own interpreter, whatever the FMU recorded: a host Python
+    without numpy got "No module named 'numpy'" alone, and the user looked at the FMU's recorded Python. The
+    message now says which interpreter to install it in."""
+    import shutil
+
+    from fmpy import extract, read_model_description
+
+    host_python = shutil.which("python3", path="/usr/bin")
+    if host_python is None:
+        pytest.skip("no /usr/bin/python3")
+    probe = subprocess.run([host_python, "-I", "-c", "import sys, numpy; print(sys.version_info[:2])"],
+                           capture_output=True, text=True)
+    version = subprocess.run([host_python, "-I", "-c", "import sys; print('%d.%d' % sys.version_info[:2])"],
+                             capture_output=True, text=True).stdout.strip()
+    if probe.returncode == 0 or version != "%d.%d" % sys.version_info[:2]:
+        pytest.skip("/usr/bin/python3 has numpy, or is another version than the FMUs were built for")
+    md = read_model_description(str(built_fmus["controller"]))
+    unzip = extract(str(built_fmus["controller"]), unzipdir=str(tmp_path / "c"))
+    host = tmp_path / "host.py"
+    host.write_text(
+        "import ctypes as C, sys\n"
+        "d, model, guid = sys.argv[1:4]\n"
+        "lib = C.CDLL(f'{d}/binaries/linux64/{model}.so')\n"
+        "LOG = C.CFUNCTYPE(None, C.c_void_p, C.c_char_p, C.c_int, C.c_char_p, C.c_char_p)\n"
+        "log = LOG(lambda env, name, st, cat, msg: print(msg.decode(), flush=True))\n"
+        "class CB(C.Structure):\n"
+        "    _fields_ = [('logger', LOG), ('alloc', C.c_void_p), ('free', C.c_void_p), ('step', C.c_void_p),\n"
+        "                ('env', C.c_void_p)]\n"
+        "libc = C.CDLL(None)\n"
+        "cb = CB(log, C.cast(libc.calloc, C.c_void_p), C.cast(libc.free, C.c_void_p), None, None)\n"
+        "lib.fmi2Instantiate.restype = C.c_void_p\n"
+        "lib.fmi2Instantiate.argtypes = [C.c_char_p, C.c_int, C.c_char_p, C.c_char_p, C.POINTER(CB), C.c_int,\n"
+        "                                C.c_int]\n"
+        "c = lib.fmi2Instantiate(b'c', 1, guid.encode(), f'file://{d}/resources'.encode(), C.byref(cb), 0, 0)\n"
+        "print('instance', bool(c))\n")
+    proc = subprocess.run([host_python, "-I", str(host), unzip, md.coSimulation.modelIdentifier, md.guid],
+                          capture_output=True, text=True, timeout=60, env={"PATH": "/usr/bin:/bin"})
+    assert "instance False" in proc.stdout, proc.stdout + proc.stderr
+    assert "No module named 'numpy'" in proc.stdout
+    assert ("in a Python host the FMU runs in the host's own interpreter, whatever the FMU recorded: install the "
+            "package in the Python that runs the host") in proc.stdout

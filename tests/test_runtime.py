@@ -327,6 +327,15 @@ def test_failed_instances_are_not_kept_alive_by_our_runtime(built_fmus, tmp_path
     import gc
     import sys
 
+    def alive() -> int:  # (other tests in this process may hold instances of their own)
+        gc.collect()
+        return sum(type(o).__name__ == "BangBangController" for o in gc.get_objects())
+
+    def kept() -> int:  # what the FMU's own copies of fmus/fmi_base.py keep for pythonfmu's double release
+        return sum(len(m._RELEASED_BY_PYTHONFMU) for name, m in list(sys.modules.items())
+                   if name.startswith("airbearing_controller_") and name.endswith(".fmi_base"))
+
+    before, kept_before = alive(), kept()
     recorder = Recorder()
     for i in range(30):  # (fmpy's freeInstance unloads the library: a new FMU2Slave each time)
         slave, vr = open_fmu(built_fmus["controller"], tmp_path, f"c{i}")
@@ -340,10 +349,8 @@ def test_failed_instances_are_not_kept_alive_by_our_runtime(built_fmus, tmp_path
     bases = [m for name, m in sys.modules.items()  # the FMU's own copy of fmus/fmi_base.py
              if name.startswith("airbearing_controller_") and name.endswith(".fmi_base")]
     assert bases, sorted(n for n in sys.modules if n.endswith("fmi_base"))
-    assert all(len(m._RELEASED_BY_PYTHONFMU) == 0 for m in bases)
-    gc.collect()
-    alive = [o for o in gc.get_objects() if type(o).__name__ == "BangBangController"]
-    assert alive == []
+    assert kept() == kept_before
+    assert alive() <= before
 
 
 def test_a_state_of_another_fmu_is_refused(built_fmus, tmp_path):
@@ -369,3 +376,34 @@ def test_a_state_of_another_fmu_is_refused(built_fmus, tmp_path):
     for slave in (est, ctl):
         slave.terminate()
         slave.freeInstance()
+
+
+def test_a_wrong_resource_location_from_the_host_is_named_as_such(built_fmus, tmp_path):
+    """A host that passes a resources folder that does not exist was told "the FMU is incomplete: rebuild it";
+    the FMU is fine: the message now names the host's fmuResourceLocation."""
+    recorder = Recorder()
+    slave, _ = open_fmu(built_fmus["controller"], tmp_path, "c")
+    md = read_model_description(str(built_fmus["controller"]))
+    c = slave.fmi2Instantiate(b"c", 1, md.guid.encode(), b"file:///nonexistent/resources",
+                              ctypes.byref(recorder.callbacks), 0, 1)
+    assert not c
+    assert ("BangBangController: fmuResourceLocation file:///nonexistent/resources names a folder that does not "
+            "exist: the host must give the resources folder of the FMU's extracted archive") in recorder.text()
+    assert "rebuild" not in recorder.text()
+    slave.freeLibrary()
+
+
+def test_a_failure_the_slave_logged_has_its_traceback_once(built_fmus, tmp_path):
+    """With logging on, a refused parameter logged its traceback twice at logAll (once by the slave, once by
+    the runtime); the slave's line and one traceback now."""
+    recorder = Recorder()
+    slave, vr = open_fmu(built_fmus["controller"], tmp_path, "c")
+    slave.instantiate(callbacks=recorder.callbacks, loggingOn=True)
+    slave.setReal([vr["k_db"]], [-1.0])
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    assert status_of(slave.exitInitializationMode) == FMI2_ERROR
+    text = recorder.text()
+    assert text.count("parameter k_db = -1.0 is not allowed") >= 1
+    assert text.count("Traceback (most recent call last)") == 1, text
+    slave.freeInstance()

@@ -234,11 +234,13 @@ static fmi2Status py_error(Slave *s, const char *where)
     }
     PyErr_Restore(type, value, trace);
     exception_text(text, sizeof text, s->logging_on ? &tb : NULL);
-    /* a slave that logged the failure itself (fmus/fmi_base.py: one readable line) is not repeated */
-    if (drain_log(s) == 0)
+    /* a slave that logged the failure itself (fmus/fmi_base.py: one readable line, then its traceback) is not
+     * repeated, nor is its traceback */
+    int logged = drain_log(s) != 0;
+    if (!logged)
         log_fmt(s, fmi2Error, "logStatusError", "%s: %s failed: %s", s->name, where, text);
     if (tb) {
-        log_msg(s, fmi2OK, "logAll", tb);
+        if (!logged) log_msg(s, fmi2OK, "logAll", tb);
         free(tb);
     }
     s->state = S_ERROR;
@@ -308,10 +310,13 @@ static int add_site_dirs(const ab_config *cfg, char *err, size_t size)
     return 0;
 }
 
+static int g_started_python; /* this runtime started the interpreter (a host without Python of its own) */
+
 /* Start an interpreter if the process has none. It is never finalised. 0 or -1 with err. */
 static int ensure_python(const ab_config *cfg, char *err, size_t size)
 {
     if (Py_IsInitialized()) return 0;
+    g_started_python = 1;
     char probe[AB_PATH + 64];
     snprintf(probe, sizeof probe, "%s/lib", cfg->home);
     if (access(probe, R_OK) != 0) {
@@ -452,10 +457,17 @@ static fmi2Component instantiate(const ab_config *cfg, fmi2String instanceName, 
     if (!ok) {
         char text[1600];
         char *tb = NULL;
+        int missing = PyErr_ExceptionMatches(PyExc_ModuleNotFoundError);
         exception_text(text, sizeof text, s->logging_on ? &tb : NULL);
         drain_log(s);
-        misuse(s, "fmi2Instantiate: %s (%s.%s from %s) failed: %s", where, cfg->module, cfg->class_name,
-               cfg->resources, text);
+        /* a package the slave imports is not installed where this interpreter looks: say which interpreter */
+        const char *hint = !missing ? "" : g_started_python
+            ? " (install it in the FMU's Python, named in resources/airbearing_runtime.cfg, or name another Python "
+              "in $AIRBEARING_FMU_PYTHON)"
+            : " (in a Python host the FMU runs in the host's own interpreter, whatever the FMU recorded: install the "
+              "package in the Python that runs the host)";
+        misuse(s, "fmi2Instantiate: %s (%s.%s from %s) failed: %s%s", where, cfg->module, cfg->class_name,
+               cfg->resources, text, hint);
         if (tb) {
             log_msg(s, fmi2OK, "logAll", tb);
             free(tb);

@@ -229,6 +229,12 @@ static fmi2Component instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2
              "folder", cfg.model, fmuResourceLocation ? fmuResourceLocation : "(null)");
         return NULL;
     }
+    if (access(cfg.resources, F_OK) != 0) { /* the host's mistake, not the FMU's */
+        fail(functions, instanceName, "%s: fmuResourceLocation %s names a folder that does not exist: the host "
+             "must give the resources folder of the FMU's extracted archive (file:///.../resources)", cfg.model,
+             fmuResourceLocation);
+        return NULL;
+    }
     snprintf(config_file, sizeof config_file, "%s/%s", cfg.resources, CONFIG_NAME);
     if (read_config(config_file, 0, &cfg, &ls, err, sizeof err) != 0) {
         fail(functions, instanceName, "%s: %s (the FMU is incomplete: rebuild it)", cfg.model, err);

@@ -221,9 +221,15 @@ def resolve_system(scenario: Scenario, fmu_dir: Optional[Path] = None) -> Resolv
     for conn in base.connections:
         system.connect(_map_name(conn.start, mappings), _map_name(conn.end, mappings), convert=conn.convert,
                        feedback=conn.feedback)
+    fed = {c.end: c.start for c in system.connections}  # inputs that take their value from a connection
     for source, values in (("scenario", scenario.parameters), ("--set", scenario.cli_parameters)):
         for name, value in values.items():
             mapped = _map_name(name, mappings)
+            if mapped in fed:  # it was accepted, recorded in summary.json, and overwritten before the first step
+                who = "--set" if source == "--set" else "the scenario's [parameters]"
+                raise ScenarioError(f"{who}: {name} = {value!r}, but {name} is an input connected to {fed[mapped]}: "
+                                    "it takes its value from there at every step, so a value of its own does "
+                                    f"nothing; set a parameter of {fed[mapped].split('.')[0]} instead")
             system.set_parameter(mapped, value)
             origins[mapped] = source
     initial = _estimator_initial(system, scenario, origins)

@@ -164,6 +164,10 @@ CASES = [
      r"unknown key\(s\) stop_tme \(did you mean stop_time\?\)"),
     ("scenario-step-list", ["simulate", "{tmp}/s.toml"], lambda t: _write(t / "s.toml", "step = [0.05]\n"), 1,
      r"step = \[0.05\] must be a number of seconds"),
+    ("scenario-sets-a-connected-input", ["simulate", "--set", "controller.phi=0.3", "--stop-time", "1",
+                                         "--fmu-dir", "{fmus}", "--out", "{tmp}/o"], None, 1,
+     r"--set: controller.phi = 0.3, but controller.phi is an input connected to estimator.phi_hat: it takes its "
+     r"value from there at every step"),
     ("scenario-step-in-rad", ["simulate", "{tmp}/s.toml"], lambda t: _write(t / "s.toml", 'step = "0.1 rad"'), 1,
      r"step = '0.1 rad' is in rad, not a time: give seconds"),
     ("scenario-stop-in-deg-s", ["simulate", "{tmp}/s.toml"], lambda t: _write(t / "s.toml", 'stop_time = "5 deg/s"'),

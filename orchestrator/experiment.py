@@ -218,8 +218,15 @@ def resolve_system(scenario: Scenario, fmu_dir: Optional[Path] = None) -> Resolv
             what = "has none of the connected variables" if len(missing) == len(used) else "lacks the connected variable(s)"
             raise ScenarioError(f"component {name!r} ({system.info(name).model_name}), the replacement, {what} "
                                 f"{', '.join(missing)}; {hint}")
+    ends = {_map_name(conn.end, mappings) for conn in base.connections}
+    unknown = [n for n in scenario.convert if _map_name(n, mappings) not in ends]
+    if unknown:
+        raise ScenarioError(f"convert names {', '.join(unknown)}, which no connection of the system feeds; it lists "
+                            f"connected inputs (the system's: {', '.join(sorted(ends)[:6])}, ...)")
+    converted = {_map_name(n, mappings) for n in scenario.convert}
     for conn in base.connections:
-        system.connect(_map_name(conn.start, mappings), _map_name(conn.end, mappings), convert=conn.convert,
+        end = _map_name(conn.end, mappings)
+        system.connect(_map_name(conn.start, mappings), end, convert=conn.convert or end in converted,
                        feedback=conn.feedback)
     fed = {c.end: c.start for c in system.connections}  # inputs that take their value from a connection
     for source, values in (("scenario", scenario.parameters), ("--set", scenario.cli_parameters)):

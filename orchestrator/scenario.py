@@ -109,6 +109,10 @@ class Scenario:
         Component name -> path of the FMU that takes its place.
     outputs : list of str
         ``"component.variable"`` or ``"component.*"``.
+    convert : list of str
+        Connected inputs (``"plant.u_x"``) whose connection converts its source's type (an
+        Integer or Boolean output into a Real input: :class:`~orchestrator.system.System`
+        ``connect(..., convert=True)``).
     mapping : dict
         Component name -> path of a TOML name-mapping file for a replacement whose
         variable names differ from the interface.
@@ -137,6 +141,7 @@ class Scenario:
     replace: dict[str, str] = field(default_factory=dict)
     mapping: dict[str, str] = field(default_factory=dict)
     outputs: list[str] = field(default_factory=lambda: ["*"])
+    convert: list[str] = field(default_factory=list)
     estimator_initial: str = "auto"
     steady_after: float = 35.0
     record_every: int = 1
@@ -179,6 +184,9 @@ class Scenario:
         for key in list(self.parameters) + list(self.seed_parameters):
             if "." not in key:
                 raise ScenarioError(f"parameter {key!r} must be written 'component.variable'")
+        for key in self.convert:
+            if "." not in key:
+                raise ScenarioError(f"convert: {key!r} must be an input written 'component.variable'")
 
 
 ESTIMATOR_INITIAL = ("auto", "given", "plant")
@@ -216,6 +224,9 @@ KEYS: tuple[Key, ...] = (
         "seed, which always receive one", '["plant.seed"]'),
     Key("outputs", "list of strings", "", '["*"]', 'recorded outputs: "component.variable", "component.*" or "*"',
         '["plant.*", "controller.u_x"]'),
+    Key("convert", "list of strings", "", "[]", "connected inputs whose connection converts its source's type (a "
+        "controller's Integer or Boolean valve commands into the plant's Real inputs; docs/scenarios.md)",
+        '["plant.u_x", "plant.u_y", "plant.u_z"]'),
     Key("estimator_initial", "string", "", '"auto"', 'the estimator\'s initial attitude: "given" (its phi0 theta0 '
         'psi0), "plant" (the plant\'s phi0 theta0 psi0) or "auto" (given if set in [parameters], else the plant\'s)',
         '"plant"'),

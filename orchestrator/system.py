@@ -366,8 +366,9 @@ class System:
             if not conn.convert:
                 raise ConnectionError_(f"cannot connect {conn}: type mismatch, {conn.start} is {sv.type} and "
                                        f"{conn.end} is {ev.type}; mark the connection as converting to convert explicitly "
-                                       "(System.connect(..., convert=True); in an SSP, a cosim:Connection with "
-                                       "convert=\"true\" in its org.airbearing.cosim annotation)",
+                                       f"(a scenario's convert = [\"{conn.end}\", ...]; System.connect(..., "
+                                       "convert=True); in an SSP, a cosim:Connection with convert=\"true\" in its "
+                                       "org.airbearing.cosim annotation)",
                                        **where)
         if sv.unit and ev.unit and sv.unit != ev.unit:
             raise ConnectionError_(f"cannot connect {conn}: unit mismatch, {conn.start} is in {sv.unit!r} and "

@@ -414,3 +414,42 @@ def test_a_run_of_an_ssp_is_analysed_from_the_ssp_after_its_temporary_folder_is_
     assert report["controller"]["model_name"] == "BangBangController"
     assert all(e["kind"] == "relay" for e in report["controller"]["identified"].values())
     assert any("taken from the SSP again" in n for n in json.dumps(report).split('"'))
+
+
+def test_a_controller_with_integer_valve_commands_runs_with_the_scenarios_convert(tmp_path, built_fmus, fmu_dir):
+    """A user's controller whose valve commands are Integer outputs (-1, 0, 1) into the plant's Real inputs: the
+    error offered a fix (convert=True) that no scenario could give; the scenario's convert key now does, and the
+    run's plant inputs are the controller's integers."""
+    from pythonfmu.builder import FmuBuilder
+
+    from orchestrator.errors import ConnectionError_
+    from orchestrator.experiment import run_scenario
+    from orchestrator.scenario import load_scenario
+
+    text = (_SOURCES / "ot_pd_controller.py").read_text()
+    text = (text.replace("class OtSaturatedPD", "class OtIntegerPD")
+            .replace("from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real",
+                     "from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real")
+            .replace('self.register_variable(Real(f"u_{x}", causality=Fmi2Causality.output,\n'
+                     '                                        variability=Fmi2Variability.continuous,',
+                     'self.register_variable(Integer(f"u_{x}", causality=Fmi2Causality.output,\n'
+                     '                                        variability=Fmi2Variability.discrete,')
+            .replace("return max(-self.limit, min(self.limit, v))", "return int(max(-1, min(1, round(v))))"))
+    assert "Integer(f\"u_{x}\"" in text
+    script = tmp_path / "ot_integer_pd.py"
+    script.write_text(text)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path, project_files=[]))
+    sys.modules.pop("ot_integer_pd", None)
+    lines = [ln for ln in _SCENARIO.read_text().splitlines() if not ln.startswith('"controller.')]
+    path = tmp_path / "integer.toml"
+    path.write_text("\n".join(lines) + "\n")
+    scenario = load_scenario(path).with_overrides(stop_time=5.0, replace={"controller": str(fmu)})
+    with pytest.raises(ConnectionError_, match=r"controller.u_x is Integer and plant.u_x is Real; .*a scenario's "
+                                               r"convert = \[\"plant.u_x\""):
+        run_scenario(scenario, tmp_path / "refused", fmu_dir=fmu_dir, plots=False)
+    converted = scenario.with_overrides(convert=["plant.u_x", "plant.u_y", "plant.u_z"],
+                                        cli_parameters={"controller.gain_angle": 500.0})  # whole commands from 1 mrad
+    outcome = run_scenario(converted, tmp_path / "run", fmu_dir=fmu_dir, plots=False)
+    assert outcome.error is None
+    u = np.asarray(outcome.result.as_dict()["controller.u_x"], dtype=float)
+    assert set(np.unique(u)) <= {-1.0, 0.0, 1.0} and np.any(u != 0.0)

@@ -531,6 +531,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "components": {n: {"fmu": str(c.path), "model": system.info(n).model_name, "guid": system.info(n).guid}
                        for n, c in system.components.items()},
         "replaced": dict(scenario.replace),
+        "converted": list(scenario.convert),  # connections that convert their source's type (scenario convert)
         "mapping": {name: {"file": str(scenario.resolve(path)), "variables": mappings[name]}
                     for name, path in scenario.mapping.items()},
         "algorithm": options.algorithm,

@@ -450,6 +450,6 @@ def test_a_controller_with_integer_valve_commands_runs_with_the_scenarios_conver
     converted = scenario.with_overrides(convert=["plant.u_x", "plant.u_y", "plant.u_z"],
                                         cli_parameters={"controller.gain_angle": 500.0})  # whole commands from 1 mrad
     outcome = run_scenario(converted, tmp_path / "run", fmu_dir=fmu_dir, plots=False)
-    assert outcome.error is None
+    assert outcome.error is None and outcome.summary["converted"] == ["plant.u_x", "plant.u_y", "plant.u_z"]
     u = np.asarray(outcome.result.as_dict()["controller.u_x"], dtype=float)
     assert set(np.unique(u)) <= {-1.0, 0.0, 1.0} and np.any(u != 0.0)

@@ -889,6 +889,18 @@ def _bench_defaults():
     return BenchOptions()
 
 
+def add_isolation_options(p: argparse.ArgumentParser, crash: str, killed: str, in_process: str) -> None:
+    """``--isolate`` and ``--step-timeout`` (docs/isolation.md), said for what the subcommand does on a crash
+    or hang of an isolated FMU and on a hang of an in-process one."""
+    p.add_argument("--isolate", metavar="NAME,...|all|default",
+                   help="run these components' FMUs each in a worker process of its own, so that a crash or hang "
+                        f"in one {crash} (all: every FMU; default: those not built by this project; "
+                        "docs/isolation.md)")
+    p.add_argument("--step-timeout", type=float, metavar="SECONDS",
+                   help=f"longest wall time of an FMU call: an isolated FMU past it {killed}; for an in-process "
+                        f"one {in_process} and the command exits with status 1")
+
+
 def add_run_options(p: argparse.ArgumentParser, mapping: bool = True) -> None:
     """The options that shape a run, with the same names, types, units and defaults in every subcommand
     (``mapping`` False: the subcommand cannot apply a name mapping, and its help does not offer one)."""
@@ -933,13 +945,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--format", choices=["csv", "parquet"], default="csv",
                    help="results file: results.csv (default; every row on disk as the run goes) or "
                         "results.parquet (smaller and faster for long runs; readable once the run has ended)")
-    s.add_argument("--isolate", metavar="NAME,...|all|default",
-                   help="run these components' FMUs each in a worker process of its own, so that a crash or hang "
-                        "in one ends the run with an error naming it (all: every FMU; default: those not built by "
-                        "this project; docs/isolation.md)")
-    s.add_argument("--step-timeout", type=float, metavar="SECONDS",
-                   help="longest wall time of an FMU call: an isolated FMU past it is killed; for an in-process "
-                        "one the rows and the summary are written and the command exits with status 1")
+    add_isolation_options(s, "ends the run with an error naming it", "is killed",
+                          "the rows and the summary are written")
     s.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser("export-ssp", help="write a scenario's system (default: the reference loop) as SSP")
@@ -1010,13 +1017,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--junit-xml", type=_path, default=None, metavar="FILE", help="write a JUnit XML report")
     r.add_argument("--table", action="store_true", help="print every check, passed or not, as a table")
     r.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs")
-    r.add_argument("--isolate", metavar="NAME,...|all|default",
-                   help="run these components' FMUs each in a worker process of its own (as simulate's): an FMU "
-                        "that crashes or hangs fails its case and the other cases run (default: those not built "
-                        "by this project, with the value default)")
-    r.add_argument("--step-timeout", type=float, metavar="SECONDS",
-                   help="longest wall time of an FMU call: an isolated FMU past it fails its case; for an "
-                        "in-process one the cases done are reported and the command exits with status 1")
+    add_isolation_options(r, "fails its case, and the other cases run", "fails its case",
+                          "the cases done are reported")
     r.set_defaults(func=cmd_regress)
 
     c = sub.add_parser("campaign", help="run a scenario many times (seeds, grids, random draws) on Dask")

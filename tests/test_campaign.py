@@ -257,11 +257,18 @@ def test_design_size_is_checked_before_anything_is_built():
     assert len(make_design(scenario, [], runs=MAX_RUNS + 1, max_runs=MAX_RUNS + 1)) == MAX_RUNS + 1
 
 
-def test_vary_seed_with_a_seed_parameter_of_its_own_is_refused():
-    """The runs would all draw plant.seed's one stream: refused with the fix."""
+@pytest.mark.integration
+def test_vary_seed_with_every_seed_parameter_of_its_own_is_refused(built_fmus, fmu_dir, tmp_path):
+    """The runs would all draw plant.seed's one stream: refused with the fix, once the system's seed parameters
+    are known (the design alone refused it whenever any seed parameter had a value, even with another, such as
+    a user's controller.seed, left to vary)."""
+    from orchestrator.campaign.execute import prepare_job
+
     scenario = load_scenario(default_scenario_path("FKEq")).with_overrides(cli_parameters={"plant.seed": 4})
-    with pytest.raises(CampaignError, match=r"--vary seed varies the run's seed, but plant.seed has a value of its own"):
-        make_design(scenario, [parse_vary("seed")], runs=3)
+    design = make_design(scenario, [parse_vary("seed")], runs=3)
+    with pytest.raises(CampaignError, match=r"--vary seed varies the run's seed, but every seed parameter "
+                                            r"\(plant.seed\) has a value of its own"):
+        prepare_job(scenario, fmu_dir, 1.0, True, design)
     assert len(make_design(scenario, [], runs=3)) == 3
 
 

@@ -235,12 +235,8 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
                             "raise --max-runs if you mean it")
     points = (list(itertools.product(*[v.args for v in lists])) if lists else [()]) if grid else None
     seed_var = next((v for v in variations if v.kind == "seed"), None)
-    if seed_var is not None:  # a seed parameter with a value of its own keeps it (resolve_system): runs alike
-        fixed = sorted(n for n in [*scenario.parameters, *scenario.cli_parameters, *(v.name for v in variations)]
-                       if n.endswith(".seed") or n in scenario.seed_parameters)
-        if fixed:
-            raise CampaignError(f"--vary seed varies the run's seed, but {', '.join(fixed)} has a value of its own, "
-                                "which a seed does not overwrite; drop it so that the runs differ")
+    # (a seed parameter with a value of its own keeps it: whether any seed parameter is left for --vary seed is
+    # checked against the system's, orchestrator.campaign.execute.prepare_job)
     base = (seed_var.args[0] if seed_var.args[0] is not None else (scenario.seed or 0)) if seed_var else None
     columns: dict[str, list] = {}
     for v in variations:

@@ -133,6 +133,12 @@ def prepare_job(scenario: Scenario, fmu_dir: Optional[Path], stop_time: Optional
     if any(s.seed is not None for s in design) and not targets:
         raise SeedError("--vary seed has nothing to receive it: no component of the system has an Integer parameter "
                         "called 'seed'; name the seed parameter(s) in the scenario's seed_parameters")
+    varied_seed = len({s.seed for s in design}) > 1
+    fixed = [n for n in targets if n in scenario.parameters or n in scenario.cli_parameters
+             or any(n in s.parameters for s in design)]
+    if varied_seed and targets and len(fixed) == len(targets):  # every one keeps its own value: the runs alike
+        raise CampaignError(f"--vary seed varies the run's seed, but every seed parameter ({', '.join(fixed)}) has a "
+                            "value of its own, which a seed does not overwrite; drop one so that the runs differ")
     outputs = tuple(c for c in RECORDED if c.split(".")[0] in system.components
                     and c.split(".")[1] in system.info(c.split(".")[0]).variables)
     reference = tuple(parameter_value(system, f"controller.{a}_ref", 0.0) for a in _ANGLES)

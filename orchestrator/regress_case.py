@@ -122,9 +122,9 @@ def _policy(label: str, abs_: float, rel: float, prefixes: tuple[str, ...] = (),
 
 #: the default policy for metrics: (key prefixes, key substring, tolerance) in order, first match
 METRIC_TOLERANCES: tuple[tuple[tuple[str, ...], str, Tolerance], ...] = (
-    _policy("count: exact", 0.0, 0.0, prefixes=("valve_firings[", "residuals_after.samples")),
+    _policy("count: exact", 0.0, 0.0, prefixes=("valve_firings[", "residuals_after.samples", "rows")),
     _policy("grid time: 1e-6 s", 1e-6, 0.0,
-            prefixes=("settling_time", "dead_band_entry_s", "steady_state_from_s")),
+            prefixes=("settling_time", "dead_band_entry_s", "steady_state_from_s", "end_time_s")),
     _policy("variance: 1e-6 rel + 1e-16", 1e-16, 1e-6, contains="rad2"),
     _policy("1e-6 rel + 1e-9", 1e-9, 1e-6),
 )

@@ -48,6 +48,9 @@ def test_smallest_case_file_compares_everything_with_the_default_policy(tmp_path
     assert case.metric_tolerance("settling_time_s").abs == 1e-6
     assert case.metric_tolerance("final_variance_rad2[0]") == Tolerance(1e-16, 1e-6, "variance: 1e-6 rel + 1e-16")
     assert case.metric_tolerance("final_error_deg[1]") == Tolerance(1e-9, 1e-6, "1e-6 rel + 1e-9")
+    # another system's generic figures: its row count is a count, its end a time on the grid
+    assert case.metric_tolerance("rows") == Tolerance(0.0, 0.0, "count: exact")
+    assert case.metric_tolerance("end_time_s").label == "grid time: 1e-6 s"
     rule = case.signal_rule("plant.phi")
     assert (rule.tolerance, rule.every, rule.window) == (SIGNAL_TOLERANCE, 20, None)
 

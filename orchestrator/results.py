@@ -251,9 +251,15 @@ def read_csv(path: Union[str, Path]) -> dict[str, np.ndarray]:
     """Read a results CSV back as ``{column: array}`` (an empty file gives empty arrays).
 
     Numeric columns come back as float arrays; quoted (String) columns as object arrays of str.
+    A gzip-compressed one (``.csv.gz``: a regression baseline's signals) is read the same way.
     """
+    import gzip
+
     path = Path(path)
-    with open(path, encoding="utf-8", newline="") as f:
+    with open(path, "rb") as raw:
+        packed = raw.read(2) == b"\x1f\x8b"
+    opener = gzip.open if packed else open
+    with opener(path, "rt", encoding="utf-8", newline="") as f:
         header = f.readline().strip().split(",")
         body = f.read()
     if '"' not in body:

@@ -150,3 +150,16 @@ def test_every_plot_of_a_run_names_scenario_algorithm_and_seed(tmp_path, monkeyp
     made = plots.plot_loop(cols, tmp_path, k_p=0.14, k_d=0.805, dead_band=0.017, title="my-run (jacobi, seed 7)")
     assert len(made) >= 5 and len(titles) == len(made)
     assert all(title.startswith("my-run (jacobi, seed 7): ") for title in titles), titles
+
+
+def test_compare_reads_a_regression_baseline_csv_gz(run, tmp_path):
+    """A regression baseline's signals are a .csv.gz: compare said "'utf-8' codec can't decode byte 0x8b"; it now
+    reads them as the CSV they hold."""
+    import gzip
+
+    text = "time,plant.phi\n0,0.5\n1,0.25\n"
+    (tmp_path / "base.csv.gz").write_bytes(gzip.compress(text.encode()))
+    (tmp_path / "now.csv").write_text(text.replace("0.25", "0.3"))
+    code, out, err = run("compare", str(tmp_path / "base.csv.gz"), str(tmp_path / "now.csv"))
+    assert code == 0, err
+    assert "plant.phi" in out and "0.05" in out

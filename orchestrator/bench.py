@@ -377,7 +377,16 @@ def uniform_grid(rec: Recording, source: str = "table") -> tuple[Recording, dict
     intercept += t[0]
     jitter = float(np.max(np.abs(t - (intercept + slope * k))))
     if odd.size or not jitter <= JITTER_TOLERANCE * slope:
-        if odd.size:
+        levels = np.unique(np.round(d / max(float(np.max(np.abs(d))), 1e-300), 9))
+        if (odd.size and len(levels) <= 3 and float(np.min(d)) > 0.0 and jitter <= 0.5 * slope
+                and odd.size > 0.05 * d.size and abs(slope - h0) > 0.05 * h0):
+            # a few step values, often the long one, around a mean step that is not the median, and no drift: a clock
+            # that rounds the stamps (833 Hz stamped in whole ms: 1, 1, 1, 1, 2 ms), not a lost sample (one long step)
+            where = (f"the steps are {', '.join(f'{x:.3g}' for x in sorted(set(np.round(d, 12))))} s around a mean "
+                     f"step of {slope:.4g} s: a clock that rounds the stamps to about {float(np.min(d)):.3g} s, too "
+                     "coarse for this rate; give stamps of a finer resolution, or resample the recording to a "
+                     "uniform rate")
+        elif odd.size:
             j = int(odd[0])
             where = (f"the step from data row {j + 1} (t = {t[j]:.6g} s) to row {j + 2} is {d[j]:.3g} s where the "
                      f"median step is {h0:.3g} s: a sample missing or repeated; a missing sample is a row of nan "

@@ -287,6 +287,11 @@ def test_jittered_or_rounded_stamps_are_replayed_on_the_uniform_grid_and_a_gap_i
                                          r"median step is 0.01 s: a sample missing or repeated; a missing sample is a "
                                          r"row of nan"):
         uniform_grid(gapped)
+    # stamps rounded to a clock coarser than the step (833 Hz in whole ms: 1, 1, 1, 1, 2 ms): not a lost sample
+    coarse = np.round(np.arange(len(rec)) * 1.2e-3, 3)
+    with pytest.raises(BenchError, match=r"the steps are 0.001, 0.002 s around a mean step of 0.0012 s: a clock "
+                                         r"that rounds the stamps to about 0.001 s, too coarse for this rate"):
+        uniform_grid(dataclasses.replace(rec, time=coarse))
     drift = rec.time + 0.008 * np.sin(np.linspace(0.0, 3.0, len(rec)))  # 0.48 of a step off the fitted grid
     with pytest.raises(BenchError, match=r"drift up to .* resample the recording to a uniform rate"):
         uniform_grid(dataclasses.replace(rec, time=drift))

@@ -31,6 +31,7 @@ ini settings (``pytest.ini``, or ``[tool.pytest.ini_options]`` in ``pyproject.to
 from __future__ import annotations
 
 import fnmatch
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -48,6 +49,11 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                     help="baseline folder of the regression cases (default beside each case file)")
     group.addoption("--airbearing-fmu-dir", default=None, metavar="DIR",
                     help="build folder of the airbearing FMUs")
+    group.addoption("--airbearing-isolate", default=None, metavar="NAME,...|all|default",
+                    help="run these components' FMUs in worker processes of their own, as airbearing regress "
+                         "--isolate: an FMU that crashes or hangs fails its case, and the other cases run")
+    group.addoption("--airbearing-step-timeout", type=float, default=None, metavar="SECONDS",
+                    help="longest wall time of an FMU call (an isolated FMU past it fails its case)")
     parser.addini("airbearing_case_files", "file name patterns of airbearing regression case files",
                   type="args", default=[_DEFAULT_PATTERN])
     parser.addini("airbearing_markers", "markers given to every airbearing regression case item",
@@ -61,6 +67,12 @@ def pytest_configure(config: pytest.Config) -> None:
         value = config.getoption(option)
         if value and Path(value).exists() and not Path(value).is_dir():
             raise pytest.UsageError(f"--{option.replace('_', '-')} {value} is a file; it names a folder")
+    timeout = config.getoption("airbearing_step_timeout")
+    if timeout is not None and not (timeout > 0 and math.isfinite(timeout)):
+        raise pytest.UsageError(f"--airbearing-step-timeout {timeout!r} must be a positive number of seconds")
+    isolate = config.getoption("airbearing_isolate")
+    if isolate is not None and not isolate.strip(" ,"):
+        raise pytest.UsageError("--airbearing-isolate names no component: give NAME,..., all or default")
     config._airbearing_case_names = {}
 
 
@@ -113,7 +125,9 @@ class CaseItem(pytest.Item):
 
         fmu_dir = self.config.getoption("airbearing_fmu_dir")
         update = self.config.getoption("airbearing_update")
-        (report,) = regress([self.case], update=update, fmu_dir=Path(fmu_dir) if fmu_dir else None)
+        (report,) = regress([self.case], update=update, fmu_dir=Path(fmu_dir) if fmu_dir else None,
+                            isolate=self.config.getoption("airbearing_isolate"),
+                            step_timeout=self.config.getoption("airbearing_step_timeout"))
         if update and report.error is None:
             self.user_properties.append((_CHANGES, "\n".join(report.changed) or "unchanged"))
         lines = failure_lines(report)

@@ -142,3 +142,18 @@ def test_a_labs_mistakes_are_one_line_each(lab, monkeypatch, tmp_path):
     assert "TypeError" not in result.stdout.str()
     assert pytester.runpytest("cases/regress_alpha.toml", "--airbearing-update", *opts).ret == 0
     assert pytester.runpytest("cases/regress_alpha.toml", *opts).ret == 0
+
+
+def test_the_plugin_isolates_and_bounds_the_cases_as_regress_does(lab):
+    """--airbearing-isolate and --airbearing-step-timeout reach each case (as airbearing regress --isolate
+    --step-timeout: an FMU that crashes or hangs fails its own case); bad values are one line."""
+    pytester, opts = lab
+    assert pytester.runpytest("cases/regress_alpha.toml", "--airbearing-update", *opts).ret == 0
+    result = pytester.runpytest("cases/regress_alpha.toml", "--airbearing-isolate=all",
+                                "--airbearing-step-timeout=60", *opts)
+    result.assert_outcomes(passed=1)
+    result = pytester.runpytest("cases/regress_alpha.toml", "--airbearing-step-timeout=-1", *opts)
+    assert result.ret != 0
+    result.stderr.fnmatch_lines(["*--airbearing-step-timeout -1.0 must be a positive number of seconds*"])
+    result = pytester.runpytest("cases/regress_alpha.toml", "--airbearing-isolate=nosuch", *opts)
+    assert result.ret != 0 and "nosuch" in result.stdout.str()

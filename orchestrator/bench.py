@@ -646,6 +646,28 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     return out
 
 
+def alignment_check(rec: Recording, al: Optional[Alignment], limit_deg: float = 5.0) -> list[str]:
+    """A warning when the self-alignment's initial tilt disagrees with the recording's reference over the still
+    interval by more than ``limit_deg`` (inclination, which the declination of north cannot explain): an
+    accelerometer that reads gravity instead of specific force, a sensor axis of the wrong sign, or a reference
+    in another convention than the header says gave 49-180 deg of error and no warning."""
+    if al is None or rec.q_ref is None:
+        return []
+    still = rec.q_ref[al.still.start:al.still.stop]
+    rows = np.flatnonzero(np.all(np.isfinite(still), axis=1))
+    if not rows.size:
+        return []
+    q_ref = ours_to_reference_quaternion(still[rows[0]], rec.frame, "body-to-reference")
+    q_al = ours_to_reference_quaternion(np.asarray(al.q0, dtype=float), rec.frame, "body-to-reference")
+    inclination = float(error_angles(q_al[None, :], q_ref[None, :])[2][0]) * _DEG
+    if not inclination > limit_deg:
+        return []
+    return [f"self-alignment: the initial tilt is {inclination:.1f} deg from the recording's reference over the still "
+            f"interval (t = {float(rec.time[al.still.start + int(rows[0])]):.3g} s): the accelerometer's sign or axes "
+            "(it reads specific force, +1 g up at rest, not gravity), or the reference's convention (frame, "
+            "quaternion), disagree with the other sensors; check them"]
+
+
 #: a rate no MEMS gyro reads (rad/s; about 4000 deg/s, twice the largest common range): a corrupt sample
 GYRO_IMPLAUSIBLE = 70.0
 
@@ -984,7 +1006,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     gyro_check = gyro_scale_check(rec)
     field_warnings = (list((rec.meta or {}).get("_header_warnings", [])) + rate_warnings
                       + accelerometer_check(rec, al) + magnetometer_check(rec, al)
-                      + gyro_range_check(rec) + gyro_check["warnings"] + field_warnings)
+                      + gyro_range_check(rec) + alignment_check(rec, al) + gyro_check["warnings"] + field_warnings)
     params = estimator_parameters(rec, options, al)
     h = timing["period_s"]
     n = len(rec)

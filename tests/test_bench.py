@@ -1230,3 +1230,21 @@ def test_what_the_variant_and_measurement_leave_unused_is_said_so_in_the_summary
     assert est["variant"] == "FKEqb" and est["q_noise"] == "density"
     est = run_bench(rec, tmp_path / "b", BenchOptions(), fmu_dir=fmu_dir, plots=False).summary["estimator"]
     assert not any("not used" in str(v) for v in est.values()), est  # the default uses all it records
+
+
+def test_an_alignment_that_disagrees_with_the_reference_is_warned_of():
+    """An accelerometer that reads gravity instead of specific force aligned the table upside down: 180 deg of
+    error and no warning. The alignment's tilt is now checked against the recording's reference over the still
+    interval (within 0.4 deg on the 21 BROAD trials; 5 deg allowed)."""
+    import dataclasses
+
+    from orchestrator.bench import alignment_check
+
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, sample_rate=50.0, seed=2)
+    al, _ = align_recording(rec, BenchOptions())
+    assert alignment_check(rec, al) == []
+    flipped = dataclasses.replace(rec, acc=-rec.acc)
+    al, _ = align_recording(flipped, BenchOptions())
+    (warning,) = alignment_check(flipped, al)
+    assert warning.startswith("self-alignment: the initial tilt is 1") and "+1 g up at rest, not gravity" in warning
+    assert alignment_check(dataclasses.replace(rec, q_ref=None), al) == []  # nothing to compare with

@@ -52,6 +52,7 @@ its sources change).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import gzip
 import hashlib
@@ -783,6 +784,40 @@ def regress(cases: Optional[Sequence[RegressionCase]] = None, update: bool = Fal
 
 def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None, isolate=None,
                   step_timeout=None, on_hang=None) -> CaseReport:
+    if update:  # two updates of one baseline at once: the last writer won, and both said they wrote it
+        with _baseline_lock(case):
+            return _regress_case_unlocked(case, update, fmu_dir, progress, isolate, step_timeout, on_hang)
+    return _regress_case_unlocked(case, update, fmu_dir, progress, isolate, step_timeout, on_hang)
+
+
+@contextlib.contextmanager
+def _baseline_lock(case: RegressionCase):
+    """Hold a lock on the case's baseline while it is run and written (the operating system's, released however
+    the holder ends; the lock file is in the temporary folder, keyed by the baseline's path, not in the lab's
+    repository): a second ``--update`` of the same baseline is refused naming the first."""
+    import fcntl
+
+    target = str(case.baseline_paths[0].resolve())
+    folder = Path(tempfile.gettempdir()) / "airbearing-baseline-locks"
+    folder.mkdir(exist_ok=True)
+    path = folder / (hashlib.sha256(target.encode()).hexdigest()[:24] + ".lock")
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
+            raise RegressionError(f"its baseline {case.baseline_paths[0]} is being written by another regress "
+                                  f"--update ({holder}); wait for it, then update again") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _regress_case_unlocked(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None,
+                           isolate=None, step_timeout=None, on_hang=None) -> CaseReport:
     try:
         baseline = read_baseline(case)
     except RegressionError:

@@ -555,3 +555,18 @@ def test_a_bad_case_file_replaces_an_earlier_junit_report_and_same_named_cases_a
                                                                      "airbearing.regress.nest.b"]
     alone = ET.fromstring(junit_xml([CaseReport(cases[0])]).split("\n", 1)[1])
     assert [tc.get("classname") for tc in alone.iter("testcase")] == ["airbearing.regress"]  # unchanged when unique
+
+
+def test_two_updates_of_one_baseline_at_once_the_second_is_refused(lab, capsys):
+    """Two regress --update runs writing one baseline at once: the last writer won and both said they wrote
+    it. While one holds the baseline, the other's case fails naming it, and its baseline is left alone."""
+    from orchestrator.regress import _baseline_lock, select_cases
+
+    case_file = lab / "cases" / "regress_short.toml"
+    (case,) = select_cases([str(case_file)])
+    with _baseline_lock(case):  # another regress --update is writing it
+        assert main(["regress", str(case_file), "--update"]) == 1
+    out = capsys.readouterr().out
+    assert f"short: baseline kept: its baseline {case.baseline_paths[0]} is being written by another regress " \
+           "--update (pid " in out
+    assert not case.baseline_paths[0].exists()

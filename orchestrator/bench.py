@@ -305,6 +305,19 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
     if options.align:
         from fmus.estimator.alignment import AlignmentError
 
+        for name in ("still_window_s", "gyro_std_max", "acc_std_max", "min_still_s", "max_still_s"):
+            value = getattr(options, name)
+            if value is None and name == "max_still_s":
+                continue
+            least = 0.0 if name == "min_still_s" else None
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and (
+                value >= least if least is not None else value > 0.0)
+            if not ok:  # (still_window_s was named window_s, the function's; min_still_s -1 was taken)
+                allowed = {"min_still_s": "a finite number >= 0",
+                           "max_still_s": "a finite number > 0 (or None)"}.get(name, "a finite number > 0")
+                raise BenchError(f"bench option {name} = {value!r} is not allowed: it must be {allowed}", name, value,
+                                 allowed)
+
         try:
             al = self_align(rec.gyro, rec.acc, rec.mag, timing["sample_rate_hz"],
                             window_s=options.still_window_s, gyro_std_max=options.gyro_std_max,
@@ -313,8 +326,11 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
         except AlignmentError as exc:
             keys = ", ".join(f"'# {sensor}_unit: {unit}'" for sensor, unit in exc.units)
             unit = f" (a CSV recording may declare it instead: {keys})" if keys else ""
-            raise BenchError(f"{rec.source}: {exc}{unit}; run without self-alignment (--no-align) to start from the "
-                             "recording's reference attitude") from None
+            start = ("the recording's reference attitude" if rec.q_ref is not None else
+                     "the identity attitude: this recording has no reference, so record a still second at its start "
+                     "if you can")
+            raise BenchError(f"{rec.source}: {exc}{unit}; run without self-alignment (--no-align) to start from "
+                             f"{start}") from None
         if rec.mag_reference_nT is not None:
             # the recording declares its field: keep the sensor's own dip and magnitude, take its azimuth
             d = math.atan2(rec.mag_reference_nT[1], rec.mag_reference_nT[0])

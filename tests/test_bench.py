@@ -1248,3 +1248,38 @@ def test_an_alignment_that_disagrees_with_the_reference_is_warned_of():
     (warning,) = alignment_check(flipped, al)
     assert warning.startswith("self-alignment: the initial tilt is 1") and "+1 g up at rest, not gravity" in warning
     assert alignment_check(dataclasses.replace(rec, q_ref=None), al) == []  # nothing to compare with
+
+
+
+def test_still_detection_options_and_a_broad_mat_are_checked_as_the_csv_is(tmp_path):
+    """The API's still-detection options are named as given (still_window_s = 0 was reported as window_s, and
+    min_still_s = -1 was taken); a .mat's movement of 0.5 and a zero reference quaternion are refused as the CSV
+    reader refuses them (they were taken as movement and normalised to NaN, silently); a recording without a
+    reference that cannot be aligned is not told that --no-align starts from its reference."""
+    import scipy.io
+
+    from orchestrator.bench import BenchError
+
+    rec = synthesize_recording(duration_s=4.0, still_s=2.0, seed=1)
+    for options, says in ((BenchOptions(still_window_s=0.0), "bench option still_window_s = 0.0 is not allowed"),
+                          (BenchOptions(min_still_s=-1.0), "bench option min_still_s = -1.0 is not allowed: it must "
+                                                           "be a finite number >= 0")):
+        with pytest.raises(BenchError, match=says):
+            align_recording(rec, options)
+    n = 200
+    fields = {"imu_gyr": np.zeros((n, 3)), "imu_acc": np.tile([0.0, 0.0, 9.81], (n, 1)),
+              "imu_mag": np.tile([20.0, 0.0, -40.0], (n, 1)), "opt_quat": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+              "movement": np.zeros(n), "sampling_rate": 100.0}
+    moved = dict(fields, movement=np.where(np.arange(n) == 150, 0.5, 0.0))
+    scipy.io.savemat(tmp_path / "moved.mat", moved)
+    with pytest.raises(RecordingError, match=r"movement is 0.5 in sample 151"):
+        read_recording(tmp_path / "moved.mat")
+    zero = fields["opt_quat"].copy()
+    zero[40] = 0.0
+    scipy.io.savemat(tmp_path / "zero.mat", dict(fields, opt_quat=zero))
+    with pytest.raises(RecordingError, match=r"opt_quat row 41 has norm 0: a reference quaternion is a unit"):
+        read_recording(tmp_path / "zero.mat")
+    moving = dataclasses.replace(synthesize_recording(duration_s=4.0, still_s=0.0, seed=1), q_ref=None)
+    with pytest.raises(BenchError, match=r"--no-align\) to start from the identity attitude: this recording has no "
+                                         r"reference"):
+        align_recording(moving, BenchOptions())

@@ -515,10 +515,22 @@ def read_broad_mat(path: Union[str, Path]) -> Recording:
             raise RecordingError(f"{path}: {key} is {' x '.join(map(str, shape)) or 'a scalar'} where a BROAD trial "
                                  f"has {want} (one row per sample of imu_gyr)")
     q = np.asarray(d["opt_quat"], dtype=float)
+    # the checks of the CSV reader: a reference quaternion is unit (a row of NaN where the cameras lost the
+    # markers), and movement is 0 or 1 (it was taken as bool: 0.5 counted, silently)
+    norm = np.linalg.norm(q, axis=1)
+    off = np.flatnonzero(np.isfinite(norm) & (np.abs(norm - 1.0) > 0.01))
+    if off.size:
+        raise RecordingError(f"{path}: opt_quat row {off[0] + 1} has norm {norm[off[0]]:.4g}: a reference quaternion "
+                             "is a unit quaternion (NaN where the reference was lost)")
+    move = np.asarray(d["movement"], dtype=float).ravel()
+    bad = np.flatnonzero(np.isfinite(move) & (move != 0.0) & (move != 1.0))
+    if bad.size:
+        raise RecordingError(f"{path}: movement is {move[bad[0]]:g} in sample {bad[0] + 1}: it is 1 for a sample the "
+                             "error measures count, 0 for one they leave out")
     return Recording(time=np.arange(n) / fs, gyro=np.asarray(d["imu_gyr"], dtype=float),
                      acc=np.asarray(d["imu_acc"], dtype=float) / G0, mag=np.asarray(d["imu_mag"], dtype=float) * 1000.0,
                      q_ref=reference_to_ours_quaternion(q, "ENU", "body-to-reference"),
-                     movement=np.asarray(d["movement"]).astype(bool), frame="ENU", quaternion="body-to-reference",
+                     movement=move == 1.0, frame="ENU", quaternion="body-to-reference",
                      meta={"format": "BROAD .mat", "sampling_rate": repr(fs), "info": str(d.get("info", "")),
                            "_units": {"time_unit": "s (k / sampling_rate)", "gyro_unit": "rad/s",
                                       "acc_unit": "m/s^2", "mag_unit": "uT"}},

@@ -802,6 +802,7 @@ def _baseline_lock(case: RegressionCase):
     folder.mkdir(exist_ok=True)
     path = folder / (hashlib.sha256(target.encode()).hexdigest()[:24] + ".lock")
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    held = False
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -811,9 +812,16 @@ def _baseline_lock(case: RegressionCase):
                                   f"--update ({holder}); wait for it, then update again") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
+        held = True
         yield
     finally:
         os.close(fd)
+        if held:  # nothing left behind in the temporary folder (a killed holder's file is harmless)
+            for remove in (path.unlink, folder.rmdir):
+                try:
+                    remove()
+                except OSError:
+                    pass
 
 
 def _regress_case_unlocked(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None,

@@ -449,22 +449,14 @@ class FolderInUseError(ScenarioError):
 def folder_lock(out_dir: Path):
     """Hold ``out_dir/.airbearing.lock`` for the run: a second run into the same folder is refused
     (the lock is the operating system's, released however the holder ends, SIGKILL included)."""
-    import fcntl
+    from .locks import LockHeld, exclusive
 
-    path = Path(out_dir) / ".airbearing.lock"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
-            raise FolderInUseError(f"output folder {out_dir} is in use by another run ({holder}); wait for it or "
-                                   "choose another --out") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
-        yield
-    finally:
-        os.close(fd)
+        with exclusive(Path(out_dir) / ".airbearing.lock"):
+            yield
+    except LockHeld as exc:
+        raise FolderInUseError(f"output folder {out_dir} is in use by another run ({exc.holder}); wait for it or "
+                               "choose another --out") from None
 
 
 class _Extent:

@@ -793,35 +793,18 @@ def _regress_case(case: RegressionCase, update: bool, fmu_dir: Optional[Path], p
 @contextlib.contextmanager
 def _baseline_lock(case: RegressionCase):
     """Hold a lock on the case's baseline while it is run and written (the operating system's, released however
-    the holder ends; the lock file is in the temporary folder, keyed by the baseline's path, not in the lab's
-    repository): a second ``--update`` of the same baseline is refused naming the first."""
-    import fcntl
+    the holder ends; the lock file is in the temporary folder, keyed by the baseline's path, and removed after:
+    nothing in the lab's repository): a second ``--update`` of the same baseline is refused naming the first."""
+    from .locks import LockHeld, exclusive
 
     target = str(case.baseline_paths[0].resolve())
-    folder = Path(tempfile.gettempdir()) / "airbearing-baseline-locks"
-    folder.mkdir(exist_ok=True)
-    path = folder / (hashlib.sha256(target.encode()).hexdigest()[:24] + ".lock")
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    held = False
+    name = f"airbearing-baseline-{hashlib.sha256(target.encode()).hexdigest()[:24]}.lock"
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
-            raise RegressionError(f"its baseline {case.baseline_paths[0]} is being written by another regress "
-                                  f"--update ({holder}); wait for it, then update again") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
-        held = True
-        yield
-    finally:
-        os.close(fd)
-        if held:  # nothing left behind in the temporary folder (a killed holder's file is harmless)
-            for remove in (path.unlink, folder.rmdir):
-                try:
-                    remove()
-                except OSError:
-                    pass
+        with exclusive(Path(tempfile.gettempdir()) / name, remove=True):
+            yield
+    except LockHeld as exc:
+        raise RegressionError(f"its baseline {case.baseline_paths[0]} is being written by another regress --update "
+                              f"({exc.holder}); wait for it, then update again") from None
 
 
 def _regress_case_unlocked(case: RegressionCase, update: bool, fmu_dir: Optional[Path], progress=None,

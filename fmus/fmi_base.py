@@ -158,7 +158,15 @@ class ComponentSlave(Fmi2Slave):
         except Exception as exc:
             self._report(exc, "initialisation")
             raise
-        self.__dict__["_stepping"] = True  # fixed parameters can no longer be set (_check_settable)
+        self._enter_phase(True)  # fixed parameters can no longer be set (_check_settable)
+
+    def _enter_phase(self, stepping: bool) -> None:
+        """Before (False) or after (True) initialisation: the Real setters, checked by :meth:`_check_settable`
+        for the phase they were built in, are built again."""
+        self.__dict__["_stepping"] = stepping
+        tables = self.__dict__.get("_vr_tables")
+        if tables is not None:
+            tables[2].clear()
 
     def _check_settable(self, vrs, fn: str) -> None:
         """FMI 2.0 (section 2.2.7): an output is never set, a fixed parameter only before
@@ -194,7 +202,7 @@ class ComponentSlave(Fmi2Slave):
         if tables is None:
             real = {vr: v.name for vr, v in self.vars.items() if isinstance(v, Real)}
             integer = {vr: v.name for vr, v in self.vars.items() if isinstance(v, Integer)}
-            tables = (real, {}, {}, integer, {}, {})  # the last: the Real setters before initialisation
+            tables = (real, {}, {}, integer, {})
             self.__dict__["_vr_tables"] = tables
         return tables
 
@@ -275,8 +283,7 @@ class ComponentSlave(Fmi2Slave):
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         tables = self.__dict__.get("_vr_tables") or self._tables()
         key = tuple(vrs)
-        # the setters checked and cached per tuple of references, apart before and after initialisation
-        setters = tables[2] if self.__dict__.get("_stepping", False) else tables[5]
+        setters = tables[2]  # checked when built, for the phase (cleared by _enter_phase)
         setter = setters.get(key)
         if setter is None:
             self._check_settable(key, "fmi2SetReal")
@@ -332,6 +339,7 @@ class ComponentSlave(Fmi2Slave):
         except Exception:
             self._keep_alive()
             raise
+        self._enter_phase(self.__dict__.get("_stepping", False))  # the saved state's phase
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict) -> bytes:

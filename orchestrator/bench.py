@@ -305,16 +305,17 @@ def align_recording(rec: Recording, options: BenchOptions) -> tuple[Optional[Ali
     if options.align:
         from fmus.estimator.alignment import AlignmentError
 
-        for name in ("still_window_s", "gyro_std_max", "acc_std_max", "min_still_s", "max_still_s"):
+        # named as given (still_window_s was reported as the function's window_s; min_still_s -1 was taken)
+        for name, zero_ok, allowed in (("still_window_s", False, "a finite number > 0"),
+                                       ("gyro_std_max", False, "a finite number > 0"),
+                                       ("acc_std_max", False, "a finite number > 0"),
+                                       ("min_still_s", True, "a finite number >= 0"),
+                                       ("max_still_s", False, "a finite number > 0 (or None)")):
             value = getattr(options, name)
             if value is None and name == "max_still_s":
                 continue
-            least = 0.0 if name == "min_still_s" else None
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and (
-                value >= least if least is not None else value > 0.0)
-            if not ok:  # (still_window_s was named window_s, the function's; min_still_s -1 was taken)
-                allowed = {"min_still_s": "a finite number >= 0",
-                           "max_still_s": "a finite number > 0 (or None)"}.get(name, "a finite number > 0")
+            number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not (number and (value >= 0.0 if zero_ok else value > 0.0)):
                 raise BenchError(f"bench option {name} = {value!r} is not allowed: it must be {allowed}", name, value,
                                  allowed)
 
@@ -393,13 +394,13 @@ def uniform_grid(rec: Recording, source: str = "table") -> tuple[Recording, dict
     intercept += t[0]
     jitter = float(np.max(np.abs(t - (intercept + slope * k))))
     if odd.size or not jitter <= JITTER_TOLERANCE * slope:
-        levels = np.unique(np.round(d / max(float(np.max(np.abs(d))), 1e-300), 9))
-        if (odd.size and len(levels) <= 3 and float(np.min(d)) > 0.0 and jitter <= 0.5 * slope
+        levels = np.unique(np.round(d, 12))  # the step values (to a ps)
+        if (odd.size and len(levels) <= 3 and float(levels[0]) > 0.0 and jitter <= 0.5 * slope
                 and odd.size > 0.05 * d.size and abs(slope - h0) > 0.05 * h0):
             # a few step values, often the long one, around a mean step that is not the median, and no drift: a clock
             # that rounds the stamps (833 Hz stamped in whole ms: 1, 1, 1, 1, 2 ms), not a lost sample (one long step)
-            where = (f"the steps are {', '.join(f'{x:.3g}' for x in sorted(set(np.round(d, 12))))} s around a mean "
-                     f"step of {slope:.4g} s: a clock that rounds the stamps to about {float(np.min(d)):.3g} s, too "
+            where = (f"the steps are {', '.join(f'{x:.3g}' for x in levels)} s around a mean "
+                     f"step of {slope:.4g} s: a clock that rounds the stamps to about {float(levels[0]):.3g} s, too "
                      "coarse for this rate; give stamps of a finer resolution, or resample the recording to a "
                      "uniform rate")
         elif odd.size:
@@ -580,6 +581,16 @@ def magnetometer_check(rec: Recording, al: Optional[Alignment]) -> list[str]:
 MOTION_SIGMAS = 5.0
 
 
+def white_noise(samples) -> np.ndarray:
+    """Each column's white noise, robust to the signal: ``1.4826 median |diff| / sqrt(2)`` over the
+    sample-to-sample differences of finite rows (``inf`` for a column with fewer than two)."""
+    x = np.asarray(samples, dtype=float)
+    x = x.reshape(len(x), -1)
+    diffs = np.diff(x, axis=0)
+    diffs = diffs[np.all(np.isfinite(diffs), axis=1)]
+    return 1.4826 * np.median(np.abs(diffs), axis=0) / math.sqrt(2.0) if len(diffs) else np.full(x.shape[1], math.inf)
+
+
 def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 0.3) -> dict:
     """Whether the gyro turns the measured directions as much as they turn (a gyro in the wrong unit).
 
@@ -611,9 +622,7 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     # the gyro's white noise (robust, from its sample-to-sample differences) over a window: only windows
     # that turn well beyond it are used, or a still table's noise, which the directions do not follow,
     # would pull the slope to 0 (errors in the predictor)
-    diffs = np.diff(rec.gyro, axis=0)
-    diffs = diffs[np.all(np.isfinite(diffs), axis=1)]
-    white = 1.4826 * np.median(np.abs(diffs), axis=0) / math.sqrt(2.0) if len(diffs) else np.full(3, math.inf)
+    white = white_noise(rec.gyro)
     with np.errstate(over="ignore"):  # a corrupt reading of 1e200 rad/s: no window (the replay names it)
         turned = np.linalg.norm(theta, axis=1)  # NaN where a gyro sample is missing: no window
     usable = (turned < max_angle) & (turned > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L))
@@ -713,8 +722,7 @@ def gyro_range_check(rec: Recording, min_flat: int = 5, flat_fraction: float = 1
                        "samples with nan (a missing sample, held over) or check the gyro_unit")
             continue
         at_top = int(np.count_nonzero(mag >= top * (1.0 - 1e-12))) if top > 0.0 else 0
-        steps = np.abs(np.diff(col[finite]))
-        noise = 1.4826 * float(np.median(steps)) / math.sqrt(2.0) if steps.size else 0.0
+        noise = float(white_noise(col[finite])[0]) if mag.size > 1 else 0.0
         # a flat top well above the noise (a still table's coarse quantisation repeats its few levels: not a range)
         if top > max(20.0 * noise, 0.05) and at_top >= max(min_flat, flat_fraction * mag.size):
             out.append(f"gyro_{axis}: {at_top} samples sit at its largest magnitude, {top:.4g} rad/s "
@@ -1007,8 +1015,7 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
     if out_dir.exists() and not out_dir.is_dir():
         raise BenchError(f"{out_dir} is a file: the bench writes its results into a folder; name a folder")
     for name in BENCH_OUTPUTS:  # the recording itself must not be one of the files the bench replaces
-        if (out_dir / name).exists() and Path(recording).exists() and (out_dir / name).resolve() == \
-                Path(recording).resolve():
+        if (out_dir / name).resolve() == Path(recording).resolve():
             raise BenchError(f"the recording {recording} is {out_dir / name}, a file the bench writes in {out_dir}: "
                              "give another --out (or rename the recording)")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -379,8 +379,7 @@ def cmd_docs(args) -> int:
 
 
 def cmd_regress(args) -> int:
-    from .regress import (CaseFileError, RegressInterrupted, failure_lines, format_table, junit_file_error, junit_xml,
-                          regress, select_cases)
+    from .regress import CaseFileError, RegressInterrupted, junit_file_error, junit_xml, regress, select_cases
 
     if args.junit_xml is not None:
         _output_file(args.junit_xml, "--junit-xml", "regress.xml")
@@ -406,7 +405,7 @@ def cmd_regress(args) -> int:
         reports_so_far = done + [CaseReport(case, error=f"the run failed: {error}")]
         if args.junit_xml is not None:
             args.junit_xml.write_text(junit_xml(reports_so_far))
-        _print_regress(reports_so_far, args, failure_lines, format_table)
+        _print_regress(reports_so_far, args)
         print(f"airbearing: error: case {case.name}: {error}; regress ends here (with --isolate that FMU's "
               "process is ended instead, and the other cases run)", file=sys.stderr, flush=True)
         sys.stdout.flush()
@@ -435,7 +434,7 @@ def cmd_regress(args) -> int:
         if args.update:
             _print_updates(reports)
         else:
-            _print_regress(reports, args, failure_lines, format_table)
+            _print_regress(reports, args)
         print(f"airbearing: {stopped}: regress stopped in case {reports[-1].case.name}; {stopped.not_run} case(s) "
               "not run" + (f"; the report of the cases done is in {args.junit_xml}" if args.junit_xml else ""),
               file=sys.stderr)
@@ -446,7 +445,7 @@ def cmd_regress(args) -> int:
         print(f"regress: baselines written for {len(reports) - len(failed)} case(s)"
               + (f"; FAILED: {', '.join(failed)}" if failed else ""))
         return EXIT_FAILED if failed else EXIT_OK
-    _print_regress(reports, args, failure_lines, format_table)
+    _print_regress(reports, args)
     checks = sum(len(r.checks) for r in reports)
     failed = [r.case.name for r in reports if not r.passed]
     print(f"regress: {len(reports)} case(s), {checks} checks, "
@@ -465,7 +464,9 @@ def _print_updates(reports) -> None:
             print(f"  {line}")
 
 
-def _print_regress(reports, args, failure_lines, format_table) -> None:
+def _print_regress(reports, args) -> None:
+    from .regress import failure_lines, format_table
+
     if args.table:
         print(format_table(reports))
     for rep in reports:

@@ -407,3 +407,25 @@ def test_a_failure_the_slave_logged_has_its_traceback_once(built_fmus, tmp_path)
     assert text.count("parameter k_db = -1.0 is not allowed") >= 1
     assert text.count("Traceback (most recent call last)") == 1, text
     slave.freeInstance()
+
+
+def test_a_state_saved_before_initialisation_takes_the_instance_back_to_that_phase(built_fmus, tmp_path):
+    """A fixed parameter is refused in step mode; set the state saved in initialisation mode and it may be set
+    again there (the setters are checked for the phase the instance is in, not the one they were first made in)."""
+    recorder = Recorder()
+    slave, vr = open_fmu(built_fmus["controller"], tmp_path, "c")
+    slave.instantiate(callbacks=recorder.callbacks, loggingOn=True)
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.setReal([vr["k_db"]], [0.02])
+    early = slave.getFMUstate()
+    slave.exitInitializationMode()
+    assert status_of(slave.setReal, [vr["k_db"]], [0.03]) == FMI2_ERROR
+    slave.setFMUstate(early)
+    slave.setReal([vr["k_db"]], [0.03])  # initialisation mode again: allowed
+    slave.exitInitializationMode()
+    assert slave.getReal([vr["k_db"]]) == [0.03]
+    assert status_of(slave.setReal, [vr["k_db"]], [0.04]) == FMI2_ERROR
+    slave.freeFMUstate(early)
+    slave.terminate()
+    slave.freeInstance()

@@ -565,6 +565,7 @@ class TableSlave(Slave):
             self._src = memoryview(self._rows).cast("B").cast("d")
             self._dst = _typed_view(buf.values)
             self._width = buf.n
+        self._show = self._make_show()
         self._show(t0)
 
     def exit_init(self, t0: float) -> None:
@@ -578,17 +579,22 @@ class TableSlave(Slave):
         self._show(t + h)
         return None
 
-    def _show(self, t: float) -> None:
-        """Show the latest sample at or before ``t`` (the next one is tried first)."""
-        time = self._time
-        limit = t + min(1e-9 * max(1.0, abs(t)), self._cap)
-        k = self._k + 1
-        if not (0 < k < len(time) and time[k] <= limit and (k + 1 == len(time) or time[k + 1] > limit)):
-            k = max(bisect.bisect_right(time, limit) - 1, 0)
-        self._k = k
-        if self._rows is not None:
-            n = self._width
-            self._dst[:] = self._src[k * n:k * n + n]
+    def _make_show(self):
+        """``show(t)``: show the latest sample at or before ``t`` (the next one is tried first), with the
+        table and the buffers bound once (it runs at every step)."""
+        time, n_rows, cap, bisect_right = self._time, len(self._time), self._cap, bisect.bisect_right
+        copy = self._rows is not None
+        src, dst, n = (self._src, self._dst, self._width) if copy else (None, None, 0)
+
+        def show(t: float) -> None:
+            limit = t + min(1e-9 * max(1.0, abs(t)), cap)
+            k = self._k + 1
+            if not (0 < k < n_rows and time[k] <= limit and (k + 1 == n_rows or time[k + 1] > limit)):
+                k = max(bisect_right(time, limit) - 1, 0)
+            self._k = k
+            if copy:
+                dst[:] = src[k * n:k * n + n]
+        return show
 
     def final_values(self, t: float) -> dict:  # noqa: ARG002
         return dict(zip(self.info.variables, self.comp.values[max(self._k, 0)].tolist()))

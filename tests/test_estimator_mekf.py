@@ -599,6 +599,26 @@ def test_bad_mag_gate_is_refused(name, value):
         FilterConfig.from_tuning("MEKF", "recorded", **{name: value})
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+@pytest.mark.parametrize("where", ["propagation", "measurement update"])
+def test_a_covariance_not_finite_off_its_diagonal_is_named(where, bad):
+    """The covariance check reads the diagonal only (a non-finite element anywhere in the factors of
+    the products reaches every diagonal element): one put off the diagonal, between the attitude and
+    the bias, is still named, after the propagation and after a vector update of the heading mode."""
+    from fmus.estimator.ekf import CovarianceError
+
+    f = _filter("heading")
+    f.P = f.P.copy()
+    f.P[1, 4] = f.P[4, 1] = bad
+    with pytest.raises(CovarianceError, match=rf"at t = 2\.5 s: the covariance is not finite after the {where}"):
+        if where == "propagation":
+            f.propagate((0.01, 0.0, 0.0), 0.01, t=2.5)
+        else:
+            C = quaternion_to_dcm(Q0)
+            f.vector_update(tuple(C @ np.array([0.0, 0.0, -1.0])), tuple(C @ np.array(DEFAULT_M_REF, float)), t=2.5)
+
+
 # -- the same filter as the one recorded before the speed rewrite (tests/mekf_reference.py) -----------------
 @pytest.fixture(scope="module")
 def mekf_reference():

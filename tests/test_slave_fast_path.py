@@ -82,3 +82,33 @@ def test_estimator_fast_get_computes_only_what_is_asked(monkeypatch):
     assert derived == []
     slave.get_real([names["psi_hat"]])
     assert derived == [1]
+
+
+@pytest.mark.parametrize("variant, measurement, mag_mode", [("FKEq", "euler", "full"), ("FKEqb", "vectors", "full"),
+                                                            ("MEKF", "vectors", "heading"), ("MEKF", "vectors", "full")])
+def test_estimator_whole_parts_are_python_floats_without_a_cast(variant, measurement, mag_mode):
+    """The outputs asked for as whole groups in their order (the bench's: the quaternion, the bias, the
+    rate, the vector residuals, the heading residual) are handed over without a cast: every value is a
+    Python float, and the same as pythonfmu's own getters give, before and after initialisation and
+    after a step."""
+    slave = AttitudeEKF(instance_name="parts")
+    slave.variant, slave.measurement, slave.mag_mode = variant, measurement, mag_mode
+    names = {v.name: vr for vr, v in slave.vars.items()}
+    bench = [names[n] for n in [f"q_hat_{i}" for i in range(1, 5)] + [f"b_hat_{a}" for a in "xyz"]
+             + [f"w_hat_{a}" for a in "xyz"] + [f"res_acc_{a}" for a in "xyz"] + [f"res_mag_{a}" for a in "xyz"]
+             + ["res_heading"]]
+
+    def check():
+        fast = slave.get_real(bench)
+        assert all(type(v) is float for v in fast)
+        _same(fast, Fmi2Slave.get_real(slave, bench))
+
+    check()
+    slave.setup_experiment(0.0, None, None)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    for k in range(3):
+        _set_inputs(slave, k)
+        check()
+        assert slave.do_step(0.05 * k, 0.05)
+        check()

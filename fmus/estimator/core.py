@@ -226,8 +226,9 @@ class AttitudeEstimator:
             made = f.update_vectors_sample(acc, mag, t)
             if made:
                 vr, hr, residual = f.vector_residual, f.heading_residual, None
-                # the prior's quaternion (state[0]) and the readings, for the angles computed when read
-                residual_args = (state[0], tuple(map(float, acc)), tuple(map(float, mag)), self._m_ref)
+                # the prior's quaternion, the readings (floats) and m_ref, for the angles computed when read:
+                # what the filter keeps for its own residual (EstimateAccess), not converted twice
+                residual_args = f._residual_args
             else:
                 vr, hr, residual = _ZERO6, 0.0, _ZERO3
         else:

@@ -515,6 +515,12 @@ def _inverse_spd4(S: list, r) -> tuple[tuple, float] | None:
     for one small matrix.
     """
     (a11, _, _, _), (a21, a22, _, _), (a31, a32, a33, _), (a41, a42, a43, a44) = S
+    return _inverse_spd4_lower(a11, a21, a22, a31, a32, a33, a41, a42, a43, a44, r)
+
+
+def _inverse_spd4_lower(a11: float, a21: float, a22: float, a31: float, a32: float, a33: float, a41: float,
+                        a42: float, a43: float, a44: float, r) -> tuple[tuple, float] | None:
+    """:func:`_inverse_spd4` of the lower triangle given as floats, row by row (no nested list to build)."""
     if not a11 > 0.0:
         return None
     l11 = math.sqrt(a11)

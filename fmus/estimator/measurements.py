@@ -298,9 +298,10 @@ def vector_measurement_and_jacobian(q, r) -> tuple[tuple[float, float, float], l
     return (h1, h2, h3), H
 
 
-def _direction_terms(q, r2) -> tuple:
+def _direction_terms(q, r2, jacobian: bool = True) -> tuple:
     """What both vector models share: ``C(q) r / |q|^2`` for ``r1 = (0, 0, -1)`` and ``r2``, the
-    accelerometer rows of the Jacobian (12) and the intermediate terms of the field's rows."""
+    accelerometer rows of the Jacobian (12) and the intermediate terms of the field's rows; with
+    ``jacobian=False`` the two directions only (the MEKF's update, whose Jacobian is a cross product)."""
     e1, e2, e3, eta = q
     r1_, r2_, r3_ = r2
     n2 = e1 * e1 + e2 * e2 + e3 * e3 + eta * eta
@@ -316,6 +317,8 @@ def _direction_terms(q, r2) -> tuple:
     b1 = (k * r1_ + 2.0 * (e1 * er - eta * x1)) * inv
     b2 = (k * r2_ + 2.0 * (e2 * er - eta * x2)) * inv
     b3 = (k * r3_ + 2.0 * (e3 * er - eta * x3)) * inv
+    if not jacobian:
+        return (a1, a2, a3), (b1, b2, b3)
     t1, t2, t3, t4 = 2.0 * e1 * inv, 2.0 * e2 * inv, 2.0 * e3 * inv, 2.0 * eta * inv
     i2 = 2.0 * inv
     # J / 2 for r1 = (0, 0, -1): (e.r) I + e r^T - r e^T + eta [r x] and eta r - e x r,

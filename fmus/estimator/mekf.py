@@ -119,7 +119,7 @@ import numpy as np
 
 from ..attitude import euler123_to_quaternion, wrap_angle
 from ..errors import ParameterError, require_finite
-from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, VectorModel, _inverse_spd4, _when, rotate,
+from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, VectorModel, _inverse_spd4_lower, _when, rotate,
                   rotation_terms)
 from .measurements import _azimuth, _direction_terms, euler_measurement_and_jacobian
 
@@ -130,7 +130,6 @@ BIAS_MODELS = ("walk", "markov")
 _dot = np.dot
 _fromiter = np.fromiter
 _isfinite = math.isfinite
-_ONES36 = np.ones(36)
 #: the magnetometer's variance while the disturbance gate rejects it (rad^2): its gain vanishes
 _REJECTED_VARIANCE = 1e12
 
@@ -388,13 +387,8 @@ class MultiplicativeFilter(EstimateAccess):
         if inverse is None:
             return False
         A, B, C, D, E, F = inverse
-        K = []
-        dx = []
-        for row in p:
-            g1, g2, g3 = row[3], row[4], row[5]
-            k = (g1 * A + g2 * B + g3 * C, g1 * B + g2 * D + g3 * E, g1 * C + g2 * E + g3 * F)
-            K.append(k)
-            dx.append(k[0] * wx + k[1] * wy + k[2] * wz)
+        K = [(g1 * A + g2 * B + g3 * C, g1 * B + g2 * D + g3 * E, g1 * C + g2 * E + g3 * F) for _, _, _, g1, g2, g3 in p]
+        dx = [k1 * wx + k2 * wy + k3 * wz for k1, k2, k3 in K]
         # Joseph form with the reset folded in: (T - L H) P (T - L H)^T + L R L^T, L = T K, H = [0, I]
         hx, hy, hz = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
         L0, L1, L2 = _reset_rows(K, hx, hy, hz)
@@ -464,8 +458,9 @@ class MultiplicativeFilter(EstimateAccess):
     def update_vectors_sample(self, f_body, m_body, t: float | None = None) -> bool:
         """Update with the two directions if both are present, finite and non-zero; else skipped."""
         if f_body is not None and m_body is not None:
-            fx, fy, fz = (float(x) for x in f_body)
-            mx, my, mz = (float(x) for x in m_body)
+            fx, fy, fz = f_body
+            mx, my, mz = m_body
+            fx, fy, fz, mx, my, mz = float(fx), float(fy), float(fz), float(mx), float(my), float(mz)
             nf = math.sqrt(fx * fx + fy * fy + fz * fz)
             nm = math.sqrt(mx * mx + my * my + mz * mz)
             if 0.0 < nf < math.inf and 0.0 < nm < math.inf:
@@ -485,7 +480,7 @@ class MultiplicativeFilter(EstimateAccess):
 
     def _vector_update(self, fx, fy, fz, mx, my, mz, nf, nm, t) -> None:
         q0 = self._q
-        ha, _, hm, _ = _direction_terms(q0, self._r2)
+        ha, hm = _direction_terms(q0, self._r2, jacobian=False)
         e1, e2, e3, eta = q0
         azimuth = _azimuth(e1, e2, e3, eta, mx, my, mz)
         psi_res = wrap_angle(self._declination - azimuth)
@@ -552,10 +547,8 @@ class MultiplicativeFilter(EstimateAccess):
         p = self.P.tolist()
         if self._heading_only:
             # H_t rows: [(C r1) x] (3) and the down axis C d = -C r1 (1); P H^T row by row: a x p_i, -a.p_i
-            G = []
-            for row in p:
-                x, y, z = row[0], row[1], row[2]
-                G.append((a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z)))
+            G = [(a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z))
+                 for x, y, z, _, _, _ in p]
             G0, G1, G2 = G[0], G[1], G[2]
             # S = H_t (P H^T)[:3] + R, lower triangle, column by column
             x, y, z = G0[0], G1[0], G2[0]
@@ -574,23 +567,24 @@ class MultiplicativeFilter(EstimateAccess):
                     rm = need
             s44 = hph + rm
             r = ya + (psi_res,)
-            inverse = _inverse_spd4(((s11, s21, s31, s41), (s21, s22, s32, s42), (s31, s32, s33, s43),
-                                     (s41, s42, s43, s44)), r)
+            inverse = _inverse_spd4_lower(s11, s21, s22, s31, s32, s33, s41, s42, s43, s44, r)
             if inverse is None:
                 raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
             i11, i12, i13, i14, _, i22, i23, i24, _, _, i33, i34, _, _, _, i44 = inverse[0]
             self.nis = inverse[1]
-            K = []
-            for g1, g2, g3, g4 in G:
-                K.append([g1 * i11 + g2 * i12 + g3 * i13 + g4 * i14, g1 * i12 + g2 * i22 + g3 * i23 + g4 * i24,
-                          g1 * i13 + g2 * i23 + g3 * i33 + g4 * i34, g1 * i14 + g2 * i24 + g3 * i34 + g4 * i44])
+            K = [[g1 * i11 + g2 * i12 + g3 * i13 + g4 * i14, g1 * i12 + g2 * i22 + g3 * i23 + g4 * i24,
+                  g1 * i13 + g2 * i23 + g3 * i33 + g4 * i34, g1 * i14 + g2 * i24 + g3 * i34 + g4 * i44]
+                 for g1, g2, g3, g4 in G]
             if self._decoupled:
                 # the heading residual turns the estimate about the vertical only, and leaves the bias
                 along = -a1 * K[0][3] - a2 * K[1][3] - a3 * K[2][3]
                 K[0][3], K[1][3], K[2][3] = -a1 * along, -a2 * along, -a3 * along
                 K[3][3] = K[4][3] = K[5][3] = 0.0
-            Ht = ((0.0, -a3, a2), (a3, 0.0, -a1), (-a2, a1, 0.0), (-a1, -a2, -a3))
-            self._correct(K, Ht, r, (ra, ra, ra, rm), t, _heading_lh(a1, a2, a3))
+            if self._joseph:
+                self._correct_heading(K, r, (ra, ra, ra, rm), t, a1, a2, a3)
+            else:
+                Ht = ((0.0, -a3, a2), (a3, 0.0, -a1), (-a2, a1, 0.0), (-a1, -a2, -a3))
+                self._correct(K, Ht, r, (ra, ra, ra, rm), t, _heading_lh(a1, a2, a3))
         else:
             b1, b2, b3 = hm
             G = []
@@ -694,6 +688,40 @@ class MultiplicativeFilter(EstimateAccess):
         self._apply(dx, t, False)
         self._check_covariance(t, "measurement update")
 
+    def _correct_heading(self, K: list, r, R_diag, t, a1: float, a2: float, a3: float) -> None:
+        """:meth:`_correct` (Joseph form) for the heading mode's ``H_t = [[a x]; -a^T]``, ``a = C r1``:
+        the same arithmetic, its rows written out (a third of the update's time saved in calls and
+        tuples; issue #19 point 5)."""
+        r1, r2, r3, r4 = r
+        (p1, p2, p3, p4), (q1, q2, q3, q4), (s1, s2, s3, s4), L3, L4, L5 = K
+        dx = [k1 * r1 + k2 * r2 + k3 * r3 + k4 * r4 for k1, k2, k3, k4 in K]
+        hx, hy, hz = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+        # L = T K (_reset_rows), and the rows of L H_t (_heading_lh): (l, w) -> -(a x l) - w a
+        l1, l2, l3, w0 = L0 = (p1 + hz * q1 - hy * s1, p2 + hz * q2 - hy * s2, p3 + hz * q3 - hy * s3,
+                               p4 + hz * q4 - hy * s4)
+        m1, m2, m3, w1 = L1 = (q1 - hz * p1 + hx * s1, q2 - hz * p2 + hx * s2, q3 - hz * p3 + hx * s3,
+                               q4 - hz * p4 + hx * s4)
+        n1, n2, n3, w2 = L2 = (s1 + hy * p1 - hx * q1, s2 + hy * p2 - hx * q2, s3 + hy * p3 - hx * q3,
+                               s4 + hy * p4 - hx * q4)
+        u1, u2, u3, u4 = L3
+        v1, v2, v3, v4 = L4
+        x1, x2, x3, x4 = L5
+        Ab = _fromiter((1.0 - (a3 * l2 - a2 * l3 - w0 * a1), hz - (a1 * l3 - a3 * l1 - w0 * a2),
+                        -hy - (a2 * l1 - a1 * l2 - w0 * a3), 0.0, 0.0, 0.0, *L0,
+                        -hz - (a3 * m2 - a2 * m3 - w1 * a1), 1.0 - (a1 * m3 - a3 * m1 - w1 * a2),
+                        hx - (a2 * m1 - a1 * m2 - w1 * a3), 0.0, 0.0, 0.0, *L1,
+                        hy - (a3 * n2 - a2 * n3 - w2 * a1), -hx - (a1 * n3 - a3 * n1 - w2 * a2),
+                        1.0 - (a2 * n1 - a1 * n2 - w2 * a3), 0.0, 0.0, 0.0, *L2,
+                        -(a3 * u2 - a2 * u3 - u4 * a1), -(a1 * u3 - a3 * u1 - u4 * a2), -(a2 * u1 - a1 * u2 - u4 * a3),
+                        1.0, 0.0, 0.0, *L3,
+                        -(a3 * v2 - a2 * v3 - v4 * a1), -(a1 * v3 - a3 * v1 - v4 * a2), -(a2 * v1 - a1 * v2 - v4 * a3),
+                        0.0, 1.0, 0.0, *L4,
+                        -(a3 * x2 - a2 * x3 - x4 * a1), -(a1 * x3 - a3 * x1 - x4 * a2), -(a2 * x1 - a1 * x2 - x4 * a3),
+                        0.0, 0.0, 1.0, *L5), float, 60).reshape(6, 10)
+        self.P = self._joseph_product(Ab, R_diag)
+        self._apply(dx, t, False)
+        self._check_covariance(t, "measurement update")
+
     def _joseph_product(self, Ab: np.ndarray, R_diag) -> np.ndarray:
         """``[A, L] blockdiag(P, R) [A, L]^T = A P A^T + L R L^T`` (``R`` diagonal): one product."""
         m = len(R_diag)
@@ -746,12 +774,15 @@ class MultiplicativeFilter(EstimateAccess):
             self.P = _dot(_dot(T, self.P), T.T)
 
     def _check_covariance(self, t, where: str) -> None:
-        P = self.P
-        if not _isfinite(P.ravel().dot(_ONES36)):  # the sum of the elements: not finite if one is not
+        # P is a product F Z F^T (+ Qd): a NaN or an infinity anywhere in F or Z reaches every element of
+        # its diagonal (the products are dense: NaN * 0 and inf * 0 are NaN), so the diagonal's sum tells
+        # whether P is finite (tests/test_estimator_mekf.py injects one off the diagonal)
+        d = self.P.diagonal().tolist()
+        total = sum(d)
+        if not _isfinite(total):
             raise CovarianceError(f"{_when(t)}the covariance is not finite after the {where}")
-        d = P.diagonal().tolist()
         low = min(d)
-        if low < 0.0 and low < -1e-12 * sum(d):
+        if low < 0.0 and low < -1e-12 * total:
             raise CovarianceError(f"{_when(t)}the covariance is not positive after the {where}: "
                                   f"diagonal element {d.index(low) + 1} is {low:.3g}")
 

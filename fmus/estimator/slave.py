@@ -263,6 +263,9 @@ class AttitudeEKF(ComponentSlave):
         else:
             pick = operator.itemgetter(*index) if len(index) > 1 else (lambda flat, i=index[0]: (flat[i],))
 
+        # Python floats already (EstimatorOutputs) asked for as Reals in their order: no cast, no pick
+        as_they_are = cast is float and pick is None and all(part in _FLOAT_PARTS for part in parts)
+
         def getter(slave):
             out = slave._current()
             if out is None:
@@ -270,6 +273,8 @@ class AttitudeEKF(ComponentSlave):
             flat = []
             for part in fetch:
                 flat += part(out)
+            if as_they_are:
+                return flat
             return list(map(cast, flat if pick is None else pick(flat)))
         return getter
 
@@ -423,6 +428,8 @@ _PARTS = {
     "heading": lambda o: (o.heading_residual,),
     "counts": lambda o: (o.skipped_updates, o.held_gyro_samples, 0 if o.update_made else 1),
 }
+#: the parts that EstimatorOutputs holds as Python floats (a get of Reals needs no cast)
+_FLOAT_PARTS = frozenset(("q", "w_hat", "b", "vector_residual", "heading"))
 _OUTPUT_PART = {
     **{f"q_hat_{i}": ("q", i - 1) for i in range(1, 5)},
     **{f"{a}_hat": ("euler", i) for i, a in enumerate(_ANGLES)},

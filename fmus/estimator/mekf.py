@@ -387,8 +387,13 @@ class MultiplicativeFilter(EstimateAccess):
         if inverse is None:
             return False
         A, B, C, D, E, F = inverse
-        K = [(g1 * A + g2 * B + g3 * C, g1 * B + g2 * D + g3 * E, g1 * C + g2 * E + g3 * F) for _, _, _, g1, g2, g3 in p]
-        dx = [k1 * wx + k2 * wy + k3 * wz for k1, k2, k3 in K]
+        K = []
+        dx = []
+        for row in p:
+            g1, g2, g3 = row[3], row[4], row[5]
+            k = (g1 * A + g2 * B + g3 * C, g1 * B + g2 * D + g3 * E, g1 * C + g2 * E + g3 * F)
+            K.append(k)
+            dx.append(k[0] * wx + k[1] * wy + k[2] * wz)
         # Joseph form with the reset folded in: (T - L H) P (T - L H)^T + L R L^T, L = T K, H = [0, I]
         hx, hy, hz = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
         L0, L1, L2 = _reset_rows(K, hx, hy, hz)
@@ -547,8 +552,10 @@ class MultiplicativeFilter(EstimateAccess):
         p = self.P.tolist()
         if self._heading_only:
             # H_t rows: [(C r1) x] (3) and the down axis C d = -C r1 (1); P H^T row by row: a x p_i, -a.p_i
-            G = [(a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z))
-                 for x, y, z, _, _, _ in p]
+            G = []
+            for row in p:
+                x, y, z = row[0], row[1], row[2]
+                G.append((a2 * z - a3 * y, a3 * x - a1 * z, a1 * y - a2 * x, -(a1 * x + a2 * y + a3 * z)))
             G0, G1, G2 = G[0], G[1], G[2]
             # S = H_t (P H^T)[:3] + R, lower triangle, column by column
             x, y, z = G0[0], G1[0], G2[0]
@@ -572,9 +579,10 @@ class MultiplicativeFilter(EstimateAccess):
                 raise CovarianceError(f"{_when(t)}the innovation covariance H P H^T + R is not positive definite")
             i11, i12, i13, i14, _, i22, i23, i24, _, _, i33, i34, _, _, _, i44 = inverse[0]
             self.nis = inverse[1]
-            K = [[g1 * i11 + g2 * i12 + g3 * i13 + g4 * i14, g1 * i12 + g2 * i22 + g3 * i23 + g4 * i24,
-                  g1 * i13 + g2 * i23 + g3 * i33 + g4 * i34, g1 * i14 + g2 * i24 + g3 * i34 + g4 * i44]
-                 for g1, g2, g3, g4 in G]
+            K = []
+            for g1, g2, g3, g4 in G:
+                K.append([g1 * i11 + g2 * i12 + g3 * i13 + g4 * i14, g1 * i12 + g2 * i22 + g3 * i23 + g4 * i24,
+                          g1 * i13 + g2 * i23 + g3 * i33 + g4 * i34, g1 * i14 + g2 * i24 + g3 * i34 + g4 * i44])
             if self._decoupled:
                 # the heading residual turns the estimate about the vertical only, and leaves the bias
                 along = -a1 * K[0][3] - a2 * K[1][3] - a3 * K[2][3]
@@ -694,8 +702,14 @@ class MultiplicativeFilter(EstimateAccess):
         tuples; issue #19 point 5)."""
         r1, r2, r3, r4 = r
         (p1, p2, p3, p4), (q1, q2, q3, q4), (s1, s2, s3, s4), L3, L4, L5 = K
-        dx = [k1 * r1 + k2 * r2 + k3 * r3 + k4 * r4 for k1, k2, k3, k4 in K]
-        hx, hy, hz = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+        u1, u2, u3, u4 = L3
+        v1, v2, v3, v4 = L4
+        x1, x2, x3, x4 = L5
+        dx0, dx1, dx2 = p1 * r1 + p2 * r2 + p3 * r3 + p4 * r4, q1 * r1 + q2 * r2 + q3 * r3 + q4 * r4, \
+            s1 * r1 + s2 * r2 + s3 * r3 + s4 * r4
+        dx = [dx0, dx1, dx2, u1 * r1 + u2 * r2 + u3 * r3 + u4 * r4, v1 * r1 + v2 * r2 + v3 * r3 + v4 * r4,
+              x1 * r1 + x2 * r2 + x3 * r3 + x4 * r4]
+        hx, hy, hz = 0.5 * dx0, 0.5 * dx1, 0.5 * dx2
         # L = T K (_reset_rows), and the rows of L H_t (_heading_lh): (l, w) -> -(a x l) - w a
         l1, l2, l3, w0 = L0 = (p1 + hz * q1 - hy * s1, p2 + hz * q2 - hy * s2, p3 + hz * q3 - hy * s3,
                                p4 + hz * q4 - hy * s4)
@@ -703,9 +717,6 @@ class MultiplicativeFilter(EstimateAccess):
                                q4 - hz * p4 + hx * s4)
         n1, n2, n3, w2 = L2 = (s1 + hy * p1 - hx * q1, s2 + hy * p2 - hx * q2, s3 + hy * p3 - hx * q3,
                                s4 + hy * p4 - hx * q4)
-        u1, u2, u3, u4 = L3
-        v1, v2, v3, v4 = L4
-        x1, x2, x3, x4 = L5
         Ab = _fromiter((1.0 - (a3 * l2 - a2 * l3 - w0 * a1), hz - (a1 * l3 - a3 * l1 - w0 * a2),
                         -hy - (a2 * l1 - a1 * l2 - w0 * a3), 0.0, 0.0, 0.0, *L0,
                         -hz - (a3 * m2 - a2 * m3 - w1 * a1), 1.0 - (a1 * m3 - a3 * m1 - w1 * a2),

@@ -106,8 +106,10 @@ Arithmetic (issue #19 point 5: each small numpy call costs about a microsecond, 
 few): ``P H^T``, ``S``, ``K``, ``dx`` and the reset's rows in Python floats, using the structure
 of ``H`` (cross products for the vector rows); the Joseph update with the reset folded in as one
 product ``[T - L H, L] blockdiag(P, R) [T - L H, L]^T`` (``L = T K``); the propagation as
-``Phi P Phi^T + Qd`` with ``Phi``'s first three rows written into a buffer. The same filter as
-before that rewrite to rounding (``tests/mekf_reference.py``).
+``Phi P Phi^T + Qd`` with ``Phi``'s first three rows written into a buffer; the heading mode's
+update (the bench default) with its reset rows and ``L H_t`` written out (:meth:`_correct_heading`),
+and the covariance checked from its diagonal. The same filter as before that rewrite to rounding
+(``tests/mekf_reference.py``).
 """
 
 from __future__ import annotations

@@ -583,8 +583,13 @@ def _unmatched(case: RegressionCase, run: CaseRun) -> Optional[str]:
             if col == "time":
                 continue
             rule = case.signal_rule(col)
+            compared = t[::rule.every]
+            if len(compared) == 1 and len(t) > 1 and (rule.window is None or rule.window[0] <= t0 <= rule.window[1]):
+                # the first row alone: the initial value, which the dynamics do not reach
+                return (f"signal {col}: every {rule.every}th of the run's {len(t)} rows is its first row only "
+                        f"(t = {t0:g} s, the initial value): it would compare none of the motion; give a smaller "
+                        "every (signals.every, or the tolerance's every)")
             if rule.window is not None:
-                compared = t[::rule.every]
                 if not np.any((compared >= rule.window[0]) & (compared <= rule.window[1])):
                     return (f"signal {col}: its window [{rule.window[0]:g}, {rule.window[1]:g}] s holds none of the "
                             f"rows compared (every {rule.every}th: t = {compared[0]:g}, "

@@ -449,7 +449,8 @@ def test_regress_and_run_scenario_take_what_a_caller_would_pass(lab, built_fmus,
 def test_a_case_that_compares_nothing_is_an_error_not_a_silent_pass(lab, built_fmus, fmu_dir, capsys):
     """A window inside the run that falls between the compared rows (every 20th of a 20-Hz run: t = 0, 1, 2 s;
     window [1.1, 1.9]) compared no row and passed after the physics changed; so did a case whose compare
-    lists select nothing. Both are now refused, naming the fix; the JUnit report of such a run is valid XML
+    lists select nothing, and one whose ``every`` leaves the first row alone (the initial values). These are now
+    refused, naming the fix; the JUnit report of such a run is valid XML
     even when a case's lines hold control characters."""
     import xml.etree.ElementTree as ET
 
@@ -457,7 +458,10 @@ def test_a_case_that_compares_nothing_is_an_error_not_a_silent_pass(lab, built_f
     for text, says in (('[metrics]\ncompare = []\n[signals]\nevery = 20\nwindow = [1.1, 1.9]\n',
                         "its window [1.1, 1.9] s holds none of the rows compared (every 20th: t = 0, 1, ... s)"),
                        ('[metrics]\ncompare = []\n[signals]\ncompare = []\n',
-                        "the case compares no metric and no signal")):
+                        "the case compares no metric and no signal"),
+                       # every 100th of the 61 rows of a 3-s run at 20 Hz: the initial values alone
+                       ('[metrics]\ncompare = []\n[signals]\nevery = 100\n',
+                        "every 100th of the run's 61 rows is its first row only (t = 0 s, the initial value)")):
         _write(case_file, 'scenario = "../scenarios/short.toml"\n' + text)
         assert main(["regress", str(case_file), "--update", "--fmu-dir", str(fmu_dir)]) == 1
         out = capsys.readouterr().out

@@ -626,7 +626,7 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     with np.errstate(over="ignore"):  # a corrupt reading of 1e200 rad/s: no window (the replay names it)
         turned = np.linalg.norm(theta, axis=1)  # NaN where a gyro sample is missing: no window
     usable = (turned < max_angle) & (turned > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L))
-    preds, changes = [], []
+    preds, changes, per_axis = [], [], []
     for vec, reference in ((rec.acc, 1.0), (rec.mag, None)):  # the magnetometer against its median magnitude
         with np.errstate(over="ignore"):
             norms = np.linalg.norm(vec, axis=1)
@@ -638,9 +638,11 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
         ok = usable & keep[k0] & keep[k1]
         preds.append(-np.cross(theta[ok], u[k0][ok]))
         changes.append(u[k1][ok] - u[k0][ok])
+        # the same prediction axis by axis: -theta_i (e_i x u), whose sum over i is -theta x u
+        per_axis.append(np.stack([-np.cross(theta[ok] * e, u[k0][ok]) for e in np.eye(3)], axis=-1))
     p, d = np.vstack(preds), np.vstack(changes)
     den = float(np.sum(p * p))
-    out = {"scale": None, "standard_error": None, "windows": int(len(p)), "warnings": []}
+    out = {"scale": None, "standard_error": None, "axis_scales": None, "windows": int(len(p)), "warnings": []}
     if den <= 0.0 or len(p) < 3:
         return out
     scale = float(np.sum(d * p)) / den
@@ -650,7 +652,10 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     if se > 0.2 * max(1.0, abs(scale)):
         return out
     out["scale"] = scale
-    if scale < -0.25 or scale + 3.0 * se < 0.0:  # the other way round (clearly below 0): not a unit, an axis
+    flipped = _flipped_gyro_axes(np.vstack(per_axis).reshape(-1, 3), d.reshape(-1), out)
+    if flipped:
+        out["warnings"].append(flipped)
+    elif scale < -0.25 or scale + 3.0 * se < 0.0:  # the other way round (clearly below 0): not a unit, an axis
         out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
                                "much as the gyro says: the other way round, as with a gyro axis of the wrong sign, "
                                "swapped axes (another handedness) or the sensors in other axes than the gyro; check "
@@ -669,6 +674,35 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
                                "much as the gyro says (57 for a gyro in rad/s read as deg/s): check gyro_unit, or "
                                "whether the gyro saturates (its range is exceeded while the table turns)")
     return out
+
+
+def _flipped_gyro_axes(A: np.ndarray, b: np.ndarray, out: dict) -> Optional[str]:
+    """:func:`gyro_scale_check` axis by axis: the least-squares scales of the three gyro axes (``A`` the
+    predicted changes of the directions by each axis, a column each; ``b`` the measured changes), kept in
+    ``out["axis_scales"]`` when each is known to 0.2; the warning when one or two axes are clearly of the
+    other sign than the rest (a gyro column of the wrong sign: the single scale then reads as a gyro in
+    another unit, or as nothing wrong), else None."""
+    N = A.T @ A
+    if not np.all(np.isfinite(N)) or np.linalg.cond(N) > 1e12:
+        return None
+    scales = np.linalg.solve(N, A.T @ b)
+    residual = b - A @ scales
+    se = np.sqrt(float(residual @ residual) / max(len(b) - 3, 1) * np.diagonal(np.linalg.inv(N)))
+    if not np.all(se < 0.2):  # an axis that hardly turned: no verdict on it
+        return None
+    out["axis_scales"] = [float(x) for x in scales]
+    negative = [i for i in range(3) if scales[i] < -0.25 and scales[i] + 3.0 * se[i] < 0.0]
+    positive = [i for i in range(3) if scales[i] > 0.25 and scales[i] - 3.0 * se[i] > 0.0]
+    if not negative or not positive or len(negative) + len(positive) < 3:
+        return None
+    named = " and ".join(f"gyro_{_AXES[i]}" for i in negative)
+    others = ", ".join(f"{_AXES[i]} {scales[i]:.2f}" for i in positive)
+    two = len(negative) > 1
+    return (f"gyro: {named} turn{'' if two else 's'} the accelerometer's and magnetometer's directions the other way "
+            f"({', '.join(f'{scales[i]:.2f} +- {se[i]:.2f}' for i in negative)} times what "
+            f"{'they say' if two else 'it says'}, where {others}): {'gyro axes' if two else 'a gyro axis'} of the "
+            f"wrong sign; negate the {named} column{'s' if two else ''} (or check the gyro columns' order against "
+            "the accelerometer's and magnetometer's)")
 
 
 def alignment_check(rec: Recording, al: Optional[Alignment], limit_deg: float = 5.0) -> list[str]:

@@ -478,6 +478,52 @@ def test_a_gyro_in_the_wrong_unit_is_warned_of_from_the_directions_it_turns(tmp_
     assert out.summary["gyro_scale_check"]["scale"] < 0.25
 
 
+@pytest.mark.parametrize("axes", [(0,), (1,), (2,), (0, 1)])
+def test_a_gyro_axis_of_the_wrong_sign_is_named(axes):
+    """A gyro column of the wrong sign: the single scale of gyro_scale_check read as a gyro in deg/s (0.11,
+    with the advice to declare deg/s: y flipped), as nothing wrong (0.33: x) or as "the other way round"
+    (z). Fitted axis by axis, the flipped axes are named, with the fix; the other axes stay near 1."""
+    import dataclasses
+
+    from orchestrator.bench import gyro_scale_check
+
+    rec = synthesize_recording(duration_s=20.0, still_s=5.0, seed=3)
+    gyro = rec.gyro.copy()
+    gyro[:, list(axes)] *= -1.0
+    check = gyro_scale_check(dataclasses.replace(rec, gyro=gyro))
+    names = " and ".join(f"gyro_{'xyz'[i]}" for i in axes)
+    assert len(check["warnings"]) == 1
+    assert check["warnings"][0].startswith(f"gyro: {names} turn"), check["warnings"]
+    assert f"negate the {names} column" in check["warnings"][0]
+    assert all((scale < -0.5) == (i in axes) and abs(abs(scale) - 1.0) < 0.15
+               for i, scale in enumerate(check["axis_scales"]))
+    assert gyro_scale_check(rec)["warnings"] == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not BROAD_01.is_file(), reason="BROAD data not present")
+def test_the_axis_by_axis_gyro_check_is_quiet_on_broad_and_names_a_flipped_axis_there():
+    """On BROAD trials of slow and fast rotation, translation, vibration and a magnet no axis is called of the
+    wrong sign (their axis scales 0.46-1.14: trial 27's vibration is the lowest); trial 01 with gyro_y negated
+    is named."""
+    import dataclasses
+
+    from orchestrator.bench import gyro_scale_check
+
+    for name in ("01_undisturbed_slow_rotation_A", "07_undisturbed_fast_rotation_B",
+                 "15_undisturbed_fast_translation_A", "27_disturbed_phone_vibration_B",
+                 "32_disturbed_attached_magnet_1"):
+        path = next(BROAD.glob(name + "*.mat"), None)
+        if path is None:
+            continue
+        check = gyro_scale_check(read_recording(path))
+        assert check["warnings"] == [] and min(check["axis_scales"]) > 0.25, (name, check)
+    rec = read_recording(BROAD_01)
+    gyro = rec.gyro.copy()
+    gyro[:, 1] *= -1.0
+    assert gyro_scale_check(dataclasses.replace(rec, gyro=gyro))["warnings"][0].startswith("gyro: gyro_y turns")
+
+
 def test_a_gyro_in_degrees_per_second_is_named_when_no_still_interval_is_found():
     """The commonest unit mistakes: a still start whose gyro is written in deg/s is 57 times noisier in
     rad/s than a still gyro can be (an accelerometer in m/s^2, 9.8 times in g); the error says that the

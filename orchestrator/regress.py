@@ -584,8 +584,10 @@ def _unmatched(case: RegressionCase, run: CaseRun) -> Optional[str]:
                 continue
             rule = case.signal_rule(col)
             compared = t[::rule.every]
-            if len(compared) == 1 and len(t) > 1 and (rule.window is None or rule.window[0] <= t0 <= rule.window[1]):
-                # the first row alone: the initial value, which the dynamics do not reach
+            if (rule.every_given and len(compared) == 1 and len(t) > 1
+                    and (rule.window is None or rule.window[0] <= t0 <= rule.window[1])):
+                # an every written in the case that leaves the first row alone: the initial value, which the
+                # dynamics do not reach (the default's on a run of 20 rows or fewer is documented)
                 return (f"signal {col}: every {rule.every}th of the run's {len(t)} rows is its first row only "
                         f"(t = {t0:g} s, the initial value): it would compare none of the motion; give a smaller "
                         "every (signals.every, or the tolerance's every)")

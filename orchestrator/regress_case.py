@@ -163,11 +163,14 @@ class SignalRule:
         Compare every ``every``-th recorded row (row 0 first).
     window : tuple of float, optional
         Compare only rows with ``window[0] <= time <= window[1]`` (s).
+    every_given : bool
+        Whether ``every`` was written in the case (not the default); not compared.
     """
 
     tolerance: Tolerance = SIGNAL_TOLERANCE
     every: int = SIGNAL_EVERY
     window: Optional[tuple[float, float]] = None
+    every_given: bool = field(default=False, compare=False)
 
 
 @dataclass(frozen=True)
@@ -311,6 +314,7 @@ def _rule_fields(path: Path, where: str, table: dict) -> dict:
                                      float(_number(path, f"{where}.rel", table.get("rel", 0.0))))
     if "every" in table:
         out["every"] = int(_number(path, f"{where}.every", table["every"], integer=True))
+        out["every_given"] = True
     if "window" in table:
         out["window"] = _window(path, f"{where}.window", table["window"])
     return out

@@ -626,7 +626,7 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     with np.errstate(over="ignore"):  # a corrupt reading of 1e200 rad/s: no window (the replay names it)
         turned = np.linalg.norm(theta, axis=1)  # NaN where a gyro sample is missing: no window
     usable = (turned < max_angle) & (turned > MOTION_SIGMAS * float(np.linalg.norm(white)) * h * math.sqrt(L))
-    preds, changes, per_axis = [], [], []
+    preds, changes, per_axis, frames = [], [], [], []
     for vec, reference in ((rec.acc, 1.0), (rec.mag, None)):  # the magnetometer against its median magnitude
         with np.errstate(over="ignore"):
             norms = np.linalg.norm(vec, axis=1)
@@ -640,6 +640,7 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
         changes.append(u[k1][ok] - u[k0][ok])
         # the same prediction axis by axis: -theta_i (e_i x u), whose sum over i is -theta x u
         per_axis.append(np.stack([-np.cross(theta[ok] * e, u[k0][ok]) for e in np.eye(3)], axis=-1))
+        frames.append(_axis_fit(per_axis[-1].reshape(-1, 3), changes[-1].reshape(-1)))
     p, d = np.vstack(preds), np.vstack(changes)
     den = float(np.sum(p * p))
     out = {"scale": None, "standard_error": None, "axis_scales": None, "windows": int(len(p)), "warnings": []}
@@ -652,8 +653,12 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     if se > 0.2 * max(1.0, abs(scale)):
         return out
     out["scale"] = scale
-    flipped = _flipped_gyro_axes(np.vstack(per_axis).reshape(-1, 3), d.reshape(-1), out)
-    if flipped:
+    other_axes = _sensor_axes_warning(*frames)
+    flipped = None if other_axes else _flipped_gyro_axes(np.vstack(per_axis).reshape(-1, 3), d.reshape(-1), out,
+                                                         frames)
+    if other_axes:
+        out["warnings"].append(other_axes)
+    elif flipped:
         out["warnings"].append(flipped)
     elif scale < -0.25 or scale + 3.0 * se < 0.0:  # the other way round (clearly below 0): not a unit, an axis
         out["warnings"].append(f"gyro: the accelerometer's and magnetometer's directions turn {scale:.3g} times as "
@@ -676,18 +681,76 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     return out
 
 
-def _flipped_gyro_axes(A: np.ndarray, b: np.ndarray, out: dict) -> Optional[str]:
-    """:func:`gyro_scale_check` axis by axis: the least-squares scales of the three gyro axes (``A`` the
-    predicted changes of the directions by each axis, a column each; ``b`` the measured changes), kept in
-    ``out["axis_scales"]`` when each is known to 0.2; the warning when one or two axes are clearly of the
-    other sign than the rest (a gyro column of the wrong sign: the single scale then reads as a gyro in
-    another unit, or as nothing wrong), else None."""
+def _axis_fit(A: np.ndarray, b: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """The least-squares scales of the three gyro axes and their standard errors (``A`` the predicted
+    changes of the directions by each axis, a column each; ``b`` the measured changes); None without
+    enough windows. An axis a direction hardly turns about (the vertical, for the accelerometer of a
+    level table) has a large standard error: no verdict on it."""
+    if len(b) < 30:
+        return None
     N = A.T @ A
-    if not np.all(np.isfinite(N)) or np.linalg.cond(N) > 1e12:
+    if not np.all(np.isfinite(N)) or np.linalg.cond(N) > 1e14:
         return None
     scales = np.linalg.solve(N, A.T @ b)
     residual = b - A @ scales
     se = np.sqrt(float(residual @ residual) / max(len(b) - 3, 1) * np.diagonal(np.linalg.inv(N)))
+    return scales, se
+
+
+def _agrees(fit) -> Optional[bool]:
+    """Whether one sensor's directions turn as the gyro says, axis by axis (:func:`_axis_fit`), given at
+    least two axes known to 0.2: True when each known one is within 0.5 of 1, False when one is clearly
+    (three standard errors) outside 0.25-2; None otherwise (no verdict)."""
+    if fit is None:
+        return None
+    scales, se = fit
+    known = se < 0.2
+    if known.sum() < 2:  # one axis alone (a direction that turns about one axis only): no verdict
+        return None
+    if np.any(known & ((scales + 3.0 * se < 0.25) | (scales - 3.0 * se > 2.0))):
+        return False
+    if np.all(np.abs(scales[known] - 1.0) < 0.5):
+        return True
+    return None
+
+
+def _sensor_axes_warning(acc_fit, mag_fit) -> Optional[str]:
+    """A warning when one of the accelerometer and magnetometer turns as the gyro says, axis by axis, and
+    the other does not (:func:`_agrees`): that sensor's axes are not the gyro's (a flipped gyro axis turns
+    both the other way)."""
+    verdicts = {"accelerometer": _agrees(acc_fit), "magnetometer": _agrees(mag_fit)}
+    odd = [name for name, v in verdicts.items() if v is False]
+    if len(odd) != 1 or True not in verdicts.values():
+        return None
+    name = odd[0]
+    scales, se = acc_fit if name == "accelerometer" else mag_fit
+    good = mag_fit if name == "accelerometer" else acc_fit
+    known = se < 0.2
+    negative = known & (scales < -0.25) & (scales + 3.0 * se < 0.0)
+    if negative.sum() == 1 and np.all(np.abs(scales[known & ~negative] - 1.0) < 0.5):
+        # one axis the other way, the rest as the gyro says: a sensor's own axes (mirrored, or turned by a
+        # half turn) give two; a gyro column of the wrong sign gives one, about an axis the other sensor's
+        # direction may not see (the vertical, for the accelerometer): the gyro's check decides
+        return None
+    shown = ", ".join(f"{a} {v:.2f}" if e < 0.2 else f"{a} -" for a, v, e in zip(_AXES, scales, se))
+    other = ", ".join(f"{v:.2f}" for v, e in zip(*good) if e < 0.2)
+    col = "acc" if name == "accelerometer" else "mag"
+    return (f"{name}: about the gyro's axes its directions turn {shown} times what the gyro says, where the "
+            f"{'magnetometer' if name == 'accelerometer' else 'accelerometer'}'s turn as it says ({other}): the "
+            f"{name}'s axes are not the gyro's (axes of its own, as many IMUs' magnetometers have, or a column of "
+            f"the wrong sign); map the {col}_x, {col}_y, {col}_z columns onto the gyro's axes")
+
+
+def _flipped_gyro_axes(A: np.ndarray, b: np.ndarray, out: dict, fits=()) -> Optional[str]:
+    """:func:`gyro_scale_check` axis by axis: the least-squares scales of the three gyro axes from both
+    directions (:func:`_axis_fit`), kept in ``out["axis_scales"]`` when each is known to 0.2; the warning
+    when one or two axes are clearly of the other sign than the rest (a gyro column of the wrong sign: the
+    single scale then reads as a gyro in another unit, or as nothing wrong) and neither sensor alone turns
+    that axis as the gyro says, else None."""
+    fit = _axis_fit(A, b)
+    if fit is None:
+        return None
+    scales, se = fit
     if not np.all(se < 0.2):  # an axis that hardly turned: no verdict on it
         return None
     out["axis_scales"] = [float(x) for x in scales]
@@ -695,6 +758,15 @@ def _flipped_gyro_axes(A: np.ndarray, b: np.ndarray, out: dict) -> Optional[str]
     positive = [i for i in range(3) if scales[i] > 0.25 and scales[i] - 3.0 * se[i] > 0.0]
     if not negative or not positive or len(negative) + len(positive) < 3:
         return None
+    for sensor in fits:
+        if sensor is None:
+            continue
+        known = sensor[1] < 0.2
+        # a flipped gyro axis turns both directions the other way about it: neither may say +1 there, and
+        # each sensor sees every axis it sees at +-1 (a sensor with axes of its own shows other values)
+        if any(known[i] and sensor[0][i] - 3.0 * sensor[1][i] > 0.25 for i in negative) or \
+                np.any(known & (np.abs(np.abs(sensor[0]) - 1.0) > 0.5)):
+            return None
     named = " and ".join(f"gyro_{_AXES[i]}" for i in negative)
     others = ", ".join(f"{_AXES[i]} {scales[i]:.2f}" for i in positive)
     two = len(negative) > 1

@@ -500,12 +500,37 @@ def test_a_gyro_axis_of_the_wrong_sign_is_named(axes):
     assert gyro_scale_check(rec)["warnings"] == []
 
 
+@pytest.mark.parametrize("sensor", ["mag", "acc"])
+@pytest.mark.parametrize("axes", [
+    ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),    # a column of the wrong sign (mirrored)
+    ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)),   # a half turn about x
+    ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0)),    # x and y swapped, z down (an MPU-9250's magnetometer)
+])
+def test_a_sensor_in_other_axes_than_the_gyro_is_named_not_the_gyro(sensor, axes):
+    """The accelerometer or the magnetometer in other axes than the gyro: fitted sensor by sensor, axis by
+    axis, the one whose directions do not turn as the gyro says while the other's do is named, with its
+    columns to map; the gyro is not blamed (fitted on both directions at once it had read as "gyro_x of
+    the wrong sign" for a mirrored magnetometer)."""
+    import dataclasses
+
+    from orchestrator.bench import gyro_scale_check
+
+    rec = synthesize_recording(duration_s=20.0, still_s=5.0, seed=3)
+    moved = dataclasses.replace(rec, **{sensor: getattr(rec, sensor) @ np.array(axes).T})
+    warnings = gyro_scale_check(moved)["warnings"]
+    name = {"mag": "magnetometer", "acc": "accelerometer"}[sensor]
+    assert len(warnings) == 1 and warnings[0].startswith(f"{name}: about the gyro's axes"), warnings
+    assert f"map the {sensor}_x, {sensor}_y, {sensor}_z columns onto the gyro's axes" in warnings[0]
+    assert "gyro_x" not in warnings[0] and "gyro_y" not in warnings[0]
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not BROAD_01.is_file(), reason="BROAD data not present")
 def test_the_axis_by_axis_gyro_check_is_quiet_on_broad_and_names_a_flipped_axis_there():
     """On BROAD trials of slow and fast rotation, translation, vibration and a magnet no axis is called of the
-    wrong sign (their axis scales 0.46-1.14: trial 27's vibration is the lowest); trial 01 with gyro_y negated
-    is named."""
+    wrong sign and no sensor in other axes (their axis scales 0.46-1.14: trial 27's vibration is the lowest);
+    trial 01 with gyro_y negated is named, and with its magnetometer's x and y swapped and z down, the
+    magnetometer."""
     import dataclasses
 
     from orchestrator.bench import gyro_scale_check
@@ -522,6 +547,8 @@ def test_the_axis_by_axis_gyro_check_is_quiet_on_broad_and_names_a_flipped_axis_
     gyro = rec.gyro.copy()
     gyro[:, 1] *= -1.0
     assert gyro_scale_check(dataclasses.replace(rec, gyro=gyro))["warnings"][0].startswith("gyro: gyro_y turns")
+    swapped = rec.mag @ np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]).T
+    assert gyro_scale_check(dataclasses.replace(rec, mag=swapped))["warnings"][0].startswith("magnetometer: about")
 
 
 def test_a_gyro_in_degrees_per_second_is_named_when_no_still_interval_is_found():

@@ -121,8 +121,8 @@ import numpy as np
 
 from ..attitude import euler123_to_quaternion, wrap_angle
 from ..errors import ParameterError, require_finite
-from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, VectorModel, _inverse_spd4_lower, _when, rotate,
-                  rotation_terms)
+from .ekf import (CovarianceError, EstimateAccess, FilterConfig, FilterState, VectorModel, _inverse_spd4_lower, _when,
+                  rotate, rotation_terms)
 from .measurements import _azimuth, _direction_terms, euler_measurement_and_jacobian
 
 __all__ = ["MultiplicativeFilter", "BIAS_MODELS", "mekf_euler_and_sigma", "butterworth_coefficients"]
@@ -700,8 +700,8 @@ class MultiplicativeFilter(EstimateAccess):
 
     def _correct_heading(self, K: list, r, R_diag, t, a1: float, a2: float, a3: float) -> None:
         """:meth:`_correct` (Joseph form) for the heading mode's ``H_t = [[a x]; -a^T]``, ``a = C r1``:
-        the same arithmetic, its rows written out (a third of the update's time saved in calls and
-        tuples; issue #19 point 5)."""
+        the same arithmetic, its rows written out (about 4.5 of the update's 39 us a sample saved in calls
+        and tuples; issue #19 point 5)."""
         r1, r2, r3, r4 = r
         (p1, p2, p3, p4), (q1, q2, q3, q4), (s1, s2, s3, s4), L3, L4, L5 = K
         u1, u2, u3, u4 = L3

@@ -179,6 +179,12 @@ class BenchOptions:
         authors' filter integrates it so, ``start`` for any other; :func:`gyro_timing`). Either way the attitude at ``t_k`` depends on no sample stamped
         after ``t_k``; with ``end`` the published ``w_hat`` at ``t_k`` is the rate of the
         sample stamped ``t_k+1``. ``end`` needs ``source = table``.
+
+    Raises
+    ------
+    BenchError
+        When made, for an option of the wrong type (a number that is not one, a flag that is not True or
+        False), naming it; the values themselves are checked before a run (:func:`run_bench`).
     """
 
     # defaults: the one MEKF set chosen on all 21 BROAD trials (docs/bench.md; benchmarks/broad_accuracy.py --tune)
@@ -220,6 +226,19 @@ class BenchOptions:
     adapt_preset: bool = True
 
     def __post_init__(self) -> None:
+        # the types first, named as given: a string for a number was "could not convert string to float: 'a'"
+        # later, and align = "no" (a string, so true) ran the self-alignment
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type == "bool" and not isinstance(value, (bool, np.bool_)):
+                raise BenchError(f"bench option {f.name} = {value!r} is not allowed: it must be True or False",
+                                 f.name, value, "True or False")
+            if f.type in ("float", "Optional[float]") and not (
+                    (value is None and f.type == "Optional[float]")
+                    or (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)))):
+                allowed = "a number" + (" (or None)" if f.type == "Optional[float]" else "")
+                raise BenchError(f"bench option {f.name} = {value!r} is not allowed: it must be {allowed}", f.name,
+                                 value, allowed)
         if self.source not in SOURCES:
             raise BenchError(f"source {self.source!r}: choose one of {', '.join(SOURCES)}")
         if self.gyro_timing not in GYRO_TIMINGS:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -253,6 +254,20 @@ def test_a_bad_option_is_refused_before_the_run_naming_it(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(BenchError, match=r"file is a file: the bench writes its results into a folder"):
         run_bench(rec, tmp_path / "file", BenchOptions())
+
+
+@pytest.mark.parametrize("name, value, says", [("rest_rate", "a", "a number"), ("acc_lp_samples", "x", "a number (or None)"),
+                                               ("align", "no", "True or False"), ("record_all", 1, "True or False"),
+                                               ("bias_tau", True, "a number")])
+def test_an_option_of_the_wrong_type_is_named_when_made(name, value, says):
+    """An option of the wrong type is refused when the options are made, naming it: a string for a number
+    had been "could not convert string to float: 'a'" at the run, and align = "no" (a string, so true)
+    had run the self-alignment; numpy's numbers and booleans are taken."""
+    with pytest.raises(BenchError, match=rf"^bench option {name} = {value!r} is not allowed: it must be "
+                                         rf"{re.escape(says)}$") as info:
+        BenchOptions(**{name: value})
+    assert (info.value.parameter, info.value.value) == (name, value)
+    assert BenchOptions(rest_rate=np.float64(0.01), align=np.bool_(False), mag_dev_samples=None).align == False  # noqa: E712
 
 
 def test_jittered_or_rounded_stamps_are_replayed_on_the_uniform_grid_and_a_gap_is_named():

@@ -315,3 +315,13 @@ def test_fkeq_bias_is_the_calibrated_one_and_fkeqb_starts_from_b0():
     assert tuple(AttitudeFilter(FilterConfig.from_tuning("FKEq"), b0=(1.0, 1.0, 1.0)).b) == DEFAULT_B_CAL
     assert tuple(AttitudeFilter(FilterConfig.from_tuning("FKEqb")).b) == (0.0, 0.0, 0.0)
     assert tuple(AttitudeFilter(FilterConfig.from_tuning("FKEqb"), b0=DEFAULT_B_CAL).b) == DEFAULT_B_CAL
+
+
+@pytest.mark.parametrize("gyro", [None, (0.0, 0.0), ("a", 0.0, 0.0)])
+def test_a_sample_without_three_gyro_rates_is_named(gyro):
+    """A Sample whose gyro is missing, short or not numbers: one line naming sample.gyro and what it needs (it
+    was "cannot unpack non-iterable NoneType object")."""
+    est = AttitudeEstimator(FilterConfig.from_tuning("MEKF", "document"))
+    with pytest.raises(ValueError, match=r"^sample\.gyro = .*: a Sample needs the three gyro rates in rad/s"):
+        est.step(Sample(gyro, (0.0, 0.0, 0.0)), 0.05)
+    assert not est.updated  # refused before anything changed: no update made

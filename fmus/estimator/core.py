@@ -204,6 +204,12 @@ class AttitudeEstimator:
         CovarianceError
             If the update leaves the covariance not finite or not positive.
         """
+        try:  # (before anything changes; free when it does not raise)
+            gx, gy, gz = sample.gyro
+            g = (float(gx), float(gy), float(gz))
+        except (TypeError, ValueError):
+            raise ValueError(f"sample.gyro = {sample.gyro!r}: a Sample needs the three gyro rates in rad/s "
+                             "(NaN for a missing reading, which holds the last good one)") from None
         f = self.filter
         prior = self._prior
         if prior is None:
@@ -212,8 +218,6 @@ class AttitudeEstimator:
         else:  # another sample for the same time: start again from the prior
             state, self.skipped_updates, self.held_gyro_samples, self._last_gyro = prior
             f.restore(state)
-        gx, gy, gz = sample.gyro
-        g = (float(gx), float(gy), float(gz))
         if _isfinite(g[0]) and _isfinite(g[1]) and _isfinite(g[2]):
             self._last_gyro = g
         else:

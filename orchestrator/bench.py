@@ -751,7 +751,7 @@ def _sensor_axes_warning(acc_fit, mag_fit) -> Optional[str]:
         # half turn) give two; a gyro column of the wrong sign gives one, about an axis the other sensor's
         # direction may not see (the vertical, for the accelerometer): the gyro's check decides
         return None
-    shown = ", ".join(f"{a} {v:.2f}" if e < 0.2 else f"{a} -" for a, v, e in zip(_AXES, scales, se))
+    shown = ", ".join(f"{a} {v:.2f}" if e < 0.2 else f"{a} (not seen)" for a, v, e in zip(_AXES, scales, se))
     other = ", ".join(f"{v:.2f}" for v, e in zip(*good) if e < 0.2)
     col = "acc" if name == "accelerometer" else "mag"
     return (f"{name}: about the gyro's axes its directions turn {shown} times what the gyro says, where the "

@@ -284,6 +284,30 @@ def test_a_python_of_another_version_is_refused_naming_both(host_binary, unzippe
             f"Python {target.version}: name a Python {target.version} there") in proc.stderr
 
 
+def test_a_record_of_another_python_version_is_refused_naming_both(host_binary, unzipped, tmp_path):
+    """The FMU's own record naming another Python version than the libpython it names (an FMU built for
+    3.10, whose libpython is now 3.11): the loader compares the running Python's version with the record's
+    before loading the bridge, and refuses it in one line naming both and the record."""
+    import shutil
+
+    from fmus.runtime import CONFIG_NAME, current_python
+
+    md, unzip = unzipped["controller"]
+    copy = tmp_path / "controller"
+    shutil.copytree(unzip, copy)
+    record = copy / "resources" / CONFIG_NAME
+    running = current_python().version
+    text = record.read_text()
+    assert f"version = {running}" in text
+    record.write_text(text.replace(f"version = {running}", "version = 3.10"))
+    proc = subprocess.run(host_args(host_binary, md, copy, CASES["controller"], ["u_x"]), env=dict(EMPTY_ENV),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert (f"BangBangController: the process runs Python {running}" in proc.stderr
+            and f"but this FMU's runtime was built for Python 3.10 ({record}): run it with that Python, or rebuild "
+                "the FMU with this one" in proc.stderr), proc.stderr[-800:]
+
+
 def test_a_python_exception_is_fmi2error_with_its_message_in_a_c_host(host_binary, tmp_path):
     """In a host without Python: the probe slave raises in do_step from t = 0.5 s; the host's
     fmi2DoStep gets fmi2Error (3, not fmi2Fatal) and its logger the exception's message;

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from typing import Iterable
 
+import numpy as np
+
 __all__ = [
     "AirbearingError",
     "ParameterError",
@@ -17,6 +19,8 @@ __all__ = [
     "require_positive",
     "require_nonnegative",
     "require_choice",
+    "is_number",
+    "is_flag",
 ]
 
 
@@ -44,6 +48,17 @@ class ParameterError(AirbearingError, ValueError):
         self.value = value
         self.allowed = allowed
         super().__init__(f"parameter {name} = {value!r} is not allowed: it must be {allowed}")
+
+
+def is_number(value: object) -> bool:
+    """Whether ``value`` is a number an option can take: an int or a float, numpy's too, but not a bool
+    (``True`` is an int to Python)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def is_flag(value: object) -> bool:
+    """Whether ``value`` is True or False (numpy's too): a string such as ``"no"``, true to Python, is not."""
+    return isinstance(value, (bool, np.bool_))
 
 
 def require_finite(name: str, value: float) -> float:

@@ -56,7 +56,7 @@ from fmus.player.recording import (G0, Recording, hamilton_product, ours_to_refe
 from .experiment import json_ready, versions
 from .master import SimulationOptions, System, simulate
 from .results import CsvWriter
-from fmus.errors import AirbearingError
+from fmus.errors import AirbearingError, is_flag, is_number
 
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
@@ -230,12 +230,11 @@ class BenchOptions:
         # later, and align = "no" (a string, so true) ran the self-alignment
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.type == "bool" and not isinstance(value, (bool, np.bool_)):
+            if f.type == "bool" and not is_flag(value):
                 raise BenchError(f"bench option {f.name} = {value!r} is not allowed: it must be True or False",
                                  f.name, value, "True or False")
             if f.type in ("float", "Optional[float]") and not (
-                    (value is None and f.type == "Optional[float]")
-                    or (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)))):
+                    is_number(value) or (value is None and f.type == "Optional[float]")):
                 allowed = "a number" + (" (or None)" if f.type == "Optional[float]" else "")
                 raise BenchError(f"bench option {f.name} = {value!r} is not allowed: it must be {allowed}", f.name,
                                  value, allowed)
@@ -672,9 +671,13 @@ def gyro_scale_check(rec: Recording, window_s: float = 0.05, max_angle: float = 
     if se > 0.2 * max(1.0, abs(scale)):
         return out
     out["scale"] = scale
+    combined = _axis_fit(np.vstack(per_axis).reshape(-1, 3), d.reshape(-1))
+    if combined is not None and np.all(combined[1] < 0.2):  # every axis known (else no verdict on the axes)
+        out["axis_scales"] = [float(x) for x in combined[0]]
+    else:
+        combined = None
     other_axes = _sensor_axes_warning(*frames)
-    flipped = None if other_axes else _flipped_gyro_axes(np.vstack(per_axis).reshape(-1, 3), d.reshape(-1), out,
-                                                         frames)
+    flipped = None if other_axes else _flipped_gyro_axes(combined, frames)
     if other_axes:
         out["warnings"].append(other_axes)
     elif flipped:
@@ -716,6 +719,11 @@ def _axis_fit(A: np.ndarray, b: np.ndarray) -> Optional[tuple[np.ndarray, np.nda
     return scales, se
 
 
+def _clearly_negative(scales: np.ndarray, se: np.ndarray) -> np.ndarray:
+    """The axes of an :func:`_axis_fit` clearly of the other sign: below -0.25 and three standard errors below 0."""
+    return (scales < -0.25) & (scales + 3.0 * se < 0.0)
+
+
 def _agrees(fit) -> Optional[bool]:
     """Whether one sensor's directions turn as the gyro says, axis by axis (:func:`_axis_fit`), given at
     least two axes known to 0.2: True when each known one is within 0.5 of 1, False when one is clearly
@@ -745,7 +753,7 @@ def _sensor_axes_warning(acc_fit, mag_fit) -> Optional[str]:
     scales, se = acc_fit if name == "accelerometer" else mag_fit
     good = mag_fit if name == "accelerometer" else acc_fit
     known = se < 0.2
-    negative = known & (scales < -0.25) & (scales + 3.0 * se < 0.0)
+    negative = known & _clearly_negative(scales, se)
     if negative.sum() == 1 and np.all(np.abs(scales[known & ~negative] - 1.0) < 0.5):
         # one axis the other way, the rest as the gyro says: a sensor's own axes (mirrored, or turned by a
         # half turn) give two; a gyro column of the wrong sign gives one, about an axis the other sensor's
@@ -760,20 +768,16 @@ def _sensor_axes_warning(acc_fit, mag_fit) -> Optional[str]:
             f"the wrong sign); map the {col}_x, {col}_y, {col}_z columns onto the gyro's axes")
 
 
-def _flipped_gyro_axes(A: np.ndarray, b: np.ndarray, out: dict, fits=()) -> Optional[str]:
-    """:func:`gyro_scale_check` axis by axis: the least-squares scales of the three gyro axes from both
-    directions (:func:`_axis_fit`), kept in ``out["axis_scales"]`` when each is known to 0.2; the warning
-    when one or two axes are clearly of the other sign than the rest (a gyro column of the wrong sign: the
-    single scale then reads as a gyro in another unit, or as nothing wrong) and neither sensor alone turns
-    that axis as the gyro says, else None."""
-    fit = _axis_fit(A, b)
+def _flipped_gyro_axes(fit, fits) -> Optional[str]:
+    """:func:`gyro_scale_check` axis by axis: from the scales of the three gyro axes fitted on both
+    directions (:func:`_axis_fit`, every axis known; None: no verdict), the warning when one or two axes
+    are clearly of the other sign than the rest (a gyro column of the wrong sign: the single scale then
+    reads as a gyro in another unit, or as nothing wrong) and neither sensor alone (``fits``) turns that
+    axis as the gyro says, else None."""
     if fit is None:
         return None
     scales, se = fit
-    if not np.all(se < 0.2):  # an axis that hardly turned: no verdict on it
-        return None
-    out["axis_scales"] = [float(x) for x in scales]
-    negative = [i for i in range(3) if scales[i] < -0.25 and scales[i] + 3.0 * se[i] < 0.0]
+    negative = [int(i) for i in np.flatnonzero(_clearly_negative(scales, se))]
     positive = [i for i in range(3) if scales[i] > 0.25 and scales[i] - 3.0 * se[i] > 0.0]
     if not negative or not positive or len(negative) + len(positive) < 3:
         return None

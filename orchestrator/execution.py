@@ -36,6 +36,8 @@ from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
+from fmus.errors import is_flag, is_number
+
 from .errors import CosimError, OrderError, StepTimeoutError, UnknownVariableError, suggest
 from .model_description import NUMERIC, load_fmu_info
 from .ordering import check_order, derive_order
@@ -117,7 +119,7 @@ class SimulationOptions:
     def __post_init__(self) -> None:
         for name in ("stop_time", "start_time", "step"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            if not is_number(value):
                 raise OptionsError(f"{name} = {value!r} must be a number of seconds")
         for name in ("flush_every", "record_every", "max_rows"):
             value = getattr(self, name)
@@ -125,7 +127,7 @@ class SimulationOptions:
                 raise OptionsError(f"{name} = {value!r} must be a whole number >= 1")
         for name in ("check_finite", "fmu_logging"):  # "no" is a true value: not taken for a flag
             value = getattr(self, name)
-            if not isinstance(value, (bool, np.bool_)):
+            if not is_flag(value):
                 raise OptionsError(f"{name} = {value!r} must be True or False")
         if isinstance(self.order, (str, bytes)):  # "plant" would be read letter by letter
             raise OptionsError(f"order = {self.order!r} must be a sequence of component names, e.g. "

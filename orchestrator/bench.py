@@ -964,10 +964,11 @@ def _adaptation_report(rec: Recording, options: BenchOptions, al: Optional[Align
     if options.adapt_preset:
         a = adapted_sigmas(rec, options, al)
         report.update({"preset_tuned_on_broad": a["preset"], "rate_scale_of_R": a["rate_scale"],
-                       "R_sigma_scaled": a["R_sigma"] is not None, "still_gyro_arw_rad_sqrt_s": a["gyro_arw"],
+                       "R_sigma_scaled": a["rate_scale"] != 1.0, "still_gyro_arw_rad_sqrt_s": a["gyro_arw"],
                        "gyro_noise_raised": a["Q_sigma"] is not None, "broad_rate_hz": BROAD_RATE_HZ,
                        "recording_rate_hz": 1.0 / h, "acc_lp_shortened": a["acc_lp_samples"] is not None,
-                       "rest_sigma_raised": a["rest_sigma"] is not None})
+                       "rest_sigma_raised": a["rest_sigma"] is not None,
+                       "mag_sigma_divided_by": a["mag_sigma_ratio"]})
         if a["acc_lp_samples"] is not None:
             report["acc_lp_samples_used"] = a["acc_lp_samples"]
         if a["rest_sigma"] is not None:
@@ -1011,6 +1012,13 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
       pseudo-measurement is the gyro sample itself: believed more than its own noise, the rest
       intervals make the bias surer than their samples can (after the still start, a bias
       error of the samples' mean held as if it were exact). None otherwise (every BROAD trial).
+    - ``R_sigma``'s third sigma (the magnetometer's: the heading with ``mag_mode = heading``, psi
+      for ``accmag``): with that gyro raised by the ratio ``k = q_still / q_preset``, also divided
+      by ``k``, for the rule of the strapdown low-pass above. The raised gyro noise alone shortens
+      the heading's time constant ``R / sqrt(q f)`` by ``k``; the gyro's wander over it, ``q
+      sqrt(tau)``, would still grow by ``sqrt(k)``; with ``R / k`` the time constant is ``tau /
+      k^2`` and that wander is what the preset was tuned for (``mag_sigma_ratio``: ``k``, or
+      None: unchanged; every BROAD trial).
 
     Returns
     -------
@@ -1018,13 +1026,13 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
         ``R_sigma`` and ``Q_sigma`` (tuples as the FMU's ``R_sigma_*``/``Q_sigma_*``, 0 = the
         preset's; or None: unchanged), ``acc_lp_samples`` (a count, or None: unchanged), ``rest_sigma``
         (rad/s, or None: unchanged),
-        ``rate_scale`` and ``gyro_arw`` (the measured density, or None), and ``preset``: whether
-        the preset is one of :data:`RECORDING_PRESETS`.
+        ``rate_scale``, ``gyro_arw`` (the measured density, or None), ``mag_sigma_ratio`` (``k``, or
+        None) and ``preset``: whether the preset is one of :data:`RECORDING_PRESETS`.
     """
     from fmus.estimator.tunings import tuning_sigmas
 
     out = {"preset": options.tuning in RECORDING_PRESETS, "R_sigma": None, "Q_sigma": None, "acc_lp_samples": None,
-           "rest_sigma": None, "rate_scale": 1.0, "gyro_arw": None}
+           "rest_sigma": None, "rate_scale": 1.0, "gyro_arw": None, "mag_sigma_ratio": None}
     if not out["preset"]:
         return out
     sig = tuning_sigmas(options.tuning, options.variant)
@@ -1040,14 +1048,19 @@ def adapted_sigmas(rec: Recording, options: BenchOptions, al: Optional[Alignment
         if options.variant == "FKEq":
             if 0.5 * arw > max(sig.Q_sigma[:4]):
                 out["Q_sigma"] = (0.5 * arw,) * 4
+                out["mag_sigma_ratio"] = 0.5 * arw / max(sig.Q_sigma[:4])
         elif arw > max(sig.Q_sigma[:3]):
             out["Q_sigma"] = (arw,) * 3
+            out["mag_sigma_ratio"] = arw / max(sig.Q_sigma[:3])
             if options.variant == "MEKF" and options.acc_lp_filter == "strapdown" and options.acc_lp_samples is None:
                 seconds = DEFAULT_TIMES_S["acc_lp_samples"] * (max(sig.Q_sigma[:3]) / arw) ** 2
                 out["acc_lp_samples"] = float(max(round(seconds / h), 1))
             if (options.variant == "MEKF" and options.rest_rate > 0.0 and options.rest_sigma is None
                     and white > DEFAULT_REST_SIGMA):
                 out["rest_sigma"] = float(white)
+        if out["mag_sigma_ratio"] is not None:
+            r_acc_1, r_acc_2, r_mag = out["R_sigma"] or sig.R_sigma
+            out["R_sigma"] = (r_acc_1, r_acc_2, r_mag / out["mag_sigma_ratio"])
     return out
 
 

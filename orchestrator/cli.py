@@ -722,6 +722,9 @@ def cmd_bench(args) -> int:
                         "by the square of the gyro noise's ratio)")
         if adapted.get("rest_sigma_raised"):
             what.append(f"zero-rate sigma {adapted['rest_sigma_used']:.3g} rad/s (the still gyro's noise a sample)")
+        if adapted.get("mag_sigma_divided_by"):
+            what.append(f"magnetometer sigma / {adapted['mag_sigma_divided_by']:.3g} (the gyro noise's ratio: the "
+                        "heading corrected faster)")
         print(f"preset {s['estimator']['tuning']} (tuned on BROAD) carried to this recording: {'; '.join(what)} "
               "(--no-adapt-preset: as tuned)")
     field = s.get("reference_field")

@@ -952,8 +952,9 @@ def test_default_times_are_seconds_at_the_recordings_rate():
 
 def test_a_broad_preset_is_carried_to_another_rate_and_a_noisier_gyro():
     """adapt_preset (default): a BROAD-tuned preset's R sigmas scaled by sqrt(f / 285.7 Hz) and its gyro
-    noise raised to the still interval's white noise when that is larger; nothing at BROAD's rate with
-    a gyro as quiet as BROAD's, nothing for the document's preset, nothing with adapt_preset off."""
+    noise raised to the still interval's white noise when that is larger, the magnetometer's sigma then
+    divided by that ratio k; nothing at BROAD's rate with a gyro as quiet as BROAD's, nothing for the
+    document's preset, nothing with adapt_preset off."""
     from fmus.estimator.tunings import BROAD_R_ACC, BROAD_R_MAG, RECORDED_ARW
     from orchestrator.bench import estimator_parameters
 
@@ -962,9 +963,12 @@ def test_a_broad_preset_is_carried_to_another_rate_and_a_noisier_gyro():
     a = adapted_sigmas(rec, BenchOptions(), al)
     scale = math.sqrt(40.0 / (2000.0 / 7.0))
     assert a["rate_scale"] == pytest.approx(scale, rel=1e-12)
-    assert a["R_sigma"] == pytest.approx((BROAD_R_ACC * scale, BROAD_R_ACC * scale, BROAD_R_MAG * scale), rel=1e-12)
     arw = max(al.still.gyro_std) * math.sqrt(1.0 / 40.0)
-    assert arw > RECORDED_ARW and a["Q_sigma"] == pytest.approx((arw,) * 3, rel=1e-12)
+    k = arw / RECORDED_ARW
+    assert k > 1.5 and a["mag_sigma_ratio"] == pytest.approx(k, rel=1e-12)
+    assert a["R_sigma"] == pytest.approx((BROAD_R_ACC * scale, BROAD_R_ACC * scale, BROAD_R_MAG * scale / k),
+                                         rel=1e-12)
+    assert a["Q_sigma"] == pytest.approx((arw,) * 3, rel=1e-12)
     p = estimator_parameters(rec, BenchOptions(), al)
     assert [p[f"R_sigma_{i}"] for i in (1, 2, 3)] == list(a["R_sigma"])
     assert [p[f"Q_sigma_{i}"] for i in (1, 2, 3)] == list(a["Q_sigma"]) and "Q_sigma_4" not in p
@@ -976,6 +980,46 @@ def test_a_broad_preset_is_carried_to_another_rate_and_a_noisier_gyro():
     al, _ = align_recording(broad, BenchOptions())
     same = adapted_sigmas(broad, BenchOptions(), al)
     assert same["R_sigma"] is None and same["Q_sigma"] is None and same["rate_scale"] == 1.0
+    assert same["mag_sigma_ratio"] is None
+
+
+@pytest.mark.parametrize("variant, measurement", [("MEKF", "vectors"), ("FKEqb", "vectors"), ("FKEq", "accmag")])
+def test_a_noisier_gyro_at_broads_rate_has_its_heading_corrected_faster(variant, measurement):
+    """At BROAD's rate (no rate scaling) a gyro k times noisier in density than the preset assumes: the
+    preset's accelerometer sigmas are kept and its magnetometer sigma (the heading's; psi's for accmag) is
+    divided by k, which with the gyro noise raised by k shortens the heading's time constant by k^2; the
+    summary says by how much (FKEq: the ratio of its quaternion noise, half the density)."""
+    from fmus.estimator.tunings import tuning_sigmas
+    from orchestrator.bench import _adaptation_report
+
+    options = BenchOptions(variant, measurement)
+    rec = synthesize_recording(duration_s=6.0, still_s=3.0, gyro_sigma=8e-3, seed=4)  # 285.7 Hz, 4.7e-4 rad/sqrt(s)
+    al, _ = align_recording(rec, options)
+    a = adapted_sigmas(rec, options, al)
+    sig = tuning_sigmas("broad", variant)
+    arw = max(al.still.gyro_std) * math.sqrt(rec.timing()["period_s"])
+    k = 0.5 * arw / max(sig.Q_sigma[:4]) if variant == "FKEq" else arw / max(sig.Q_sigma[:3])
+    assert a["rate_scale"] == 1.0 and k > 1.4
+    assert a["R_sigma"] == pytest.approx((sig.R_sigma[0], sig.R_sigma[1], sig.R_sigma[2] / k), rel=1e-12)
+    report = _adaptation_report(rec, options, al)
+    assert report["mag_sigma_divided_by"] == pytest.approx(k, rel=1e-12) and not report["R_sigma_scaled"]
+
+
+@pytest.mark.parametrize("sample_rate", [50.0, 100.0])
+@pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
+def test_bench_default_between_the_rates_stays_within_a_tenth_of_a_degree_of_the_document_filter(case, rate,
+                                                                                                sample_rate):
+    """At 50 and 100 Hz, the document's sensor noise (a gyro 2.7 and 1.9 times noisier in density than the
+    BROAD preset assumes): the default carried to the recording is within 0.1 deg of the document's filter
+    (measured +0.038 / +0.046 deg at 50 Hz still / turning, +0.029 / +0.066 at 100 Hz). Before the
+    magnetometer's sigma was divided by the gyro noise's ratio, turning was not: +0.101 and +0.115, the
+    heading corrected too slowly for the bias error the still start leaves."""
+    rec = _document_noise_recording(rate, sample_rate=sample_rate)
+    carried = _total_rmse(rec, BenchOptions())
+    document = _total_rmse(rec, BenchOptions("FKEqb", "vectors", "document", mag_dev_weight=0.0, mag_dev_samples=1.0))
+    print(f"\n{case} at {sample_rate:g} Hz: total RMSE carried {carried:.3f} deg, document filter {document:.3f} deg")
+    assert document < 0.1
+    assert abs(carried - document) < 0.1
 
 
 @pytest.mark.parametrize("case, rate", [("still table", (0.0, 0.0, 0.0)), ("slow rotation", (0.01, -0.01, 0.05))])
@@ -983,9 +1027,10 @@ def test_bench_default_at_20_hz_stays_within_a_tenth_of_a_degree_of_the_document
     """The table's own rate (20 Hz), the document's sensor noise (a gyro four times noisier in density
     than the BROAD preset assumes): the bench default carried to the recording (times in seconds, R
     scaled, the gyro noise from the still interval, the strapdown low-pass shortened and the zero-rate
-    sigma raised for that gyro) is within 0.1 deg of the document's filter (measured 0.092 against 0.052 deg still, 0.115 against
-    0.053 turning; 0.16 and 0.21 before the low-pass was shortened, 0.088 and 0.125 before the zero-rate
-    sigma was raised), and has less than half the
+    sigma raised for that gyro, the magnetometer's sigma divided by its ratio) is within 0.1 deg of the
+    document's filter (measured 0.067 against 0.052 deg still, 0.073 against 0.053 turning; 0.092 and
+    0.115 before the magnetometer's sigma was divided, 0.16 and 0.21 before the low-pass was shortened),
+    and has less than half the
     error of the BROAD preset run as tuned (the counts of BROAD's rate, adapt_preset off: 0.76 and
     0.97 deg)."""
     rec = _document_noise_recording(rate, sample_rate=20.0)

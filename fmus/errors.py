@@ -8,6 +8,7 @@ the input without reading a traceback.
 from __future__ import annotations
 
 import math
+import os
 from typing import Iterable
 
 import numpy as np
@@ -21,6 +22,7 @@ __all__ = [
     "require_choice",
     "is_number",
     "is_flag",
+    "is_path",
 ]
 
 
@@ -59,6 +61,11 @@ def is_number(value: object) -> bool:
 def is_flag(value: object) -> bool:
     """Whether ``value`` is True or False (numpy's too): a string such as ``"no"``, true to Python, is not."""
     return isinstance(value, (bool, np.bool_))
+
+
+def is_path(value: object) -> bool:
+    """Whether ``value`` can name a file: a str or an ``os.PathLike`` (a Path), not None or a number."""
+    return isinstance(value, (str, os.PathLike))
 
 
 def require_finite(name: str, value: float) -> float:

@@ -56,7 +56,7 @@ from fmus.player.recording import (G0, Recording, hamilton_product, ours_to_refe
 from .experiment import json_ready, versions
 from .master import SimulationOptions, System, simulate
 from .results import CsvWriter
-from fmus.errors import AirbearingError, is_flag, is_number
+from fmus.errors import AirbearingError, is_flag, is_number, is_path
 
 __all__ = ["BROAD_CITATION", "BenchOptions", "BenchOutcome", "error_angles", "error_rmse", "estimator_parameters",
            "bench_system", "run_bench", "run_core", "align_recording", "fed_gyro", "gyro_timing", "GYRO_TIMINGS",
@@ -1153,6 +1153,11 @@ def run_bench(recording, out_dir, options: BenchOptions = BenchOptions(), fmu_di
         ``status = interrupted`` for a KeyboardInterrupt); the files an earlier run
         left in ``out_dir`` are removed first, so none is taken for this run's.
     """
+    if not is_path(recording):
+        raise BenchError(f"run_bench needs the recording's path (str or Path), not {type(recording).__name__}")
+    if not isinstance(options, BenchOptions):
+        raise TypeError(f"run_bench's options must be a BenchOptions (orchestrator.bench.BenchOptions(...)), not "
+                        f"{type(options).__name__}")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise BenchError(f"{out_dir} is a file: the bench writes its results into a folder; name a folder")

@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from fmus.errors import AirbearingError
+from fmus.errors import AirbearingError, is_path
 
 from .results import ResultsFileError, find_results, read_results
 
@@ -54,6 +54,8 @@ class Run:
 
 def load_run(path: Path | str, label: Optional[str] = None) -> Run:
     """A results folder (``results.csv`` or ``results.parquet`` inside) or a results CSV or Parquet file."""
+    if not is_path(path):
+        raise CompareError(f"load_run needs a results folder's or file's path (str or Path), not {type(path).__name__}")
     path = Path(path)
     csv = (find_results(path) or path / "results.csv") if path.is_dir() else path
     if not csv.is_file():
@@ -166,6 +168,10 @@ def compare_runs(runs: Sequence[Run], signals: Optional[Sequence[str]] = None) -
     """
     if len(runs) < 2:
         raise CompareError("compare needs at least two runs")
+    odd = [r for r in runs if not isinstance(r, Run)]
+    if odd:
+        raise CompareError(f"compare_runs needs runs (orchestrator.compare.load_run(path)), not "
+                           f"{type(odd[0]).__name__}")
     ref = runs[0]
     t = ref.time
     numeric = lambda run: {n for n, v in run.columns.items() if n != "time" and np.asarray(v).dtype != object}  # noqa: E731

@@ -427,6 +427,8 @@ def run_scenario(scenario: Union[Scenario, str, os.PathLike], out_dir: Path, fmu
     elif not isinstance(scenario, Scenario):
         raise TypeError(f"run_scenario needs a Scenario (orchestrator.scenario.load_scenario) or a scenario file's "
                         f"path, not {type(scenario).__name__}")
+    else:
+        scenario.validate()  # one made in Python: its types and ranges, as a file's are checked when read
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ScenarioError(f"the output folder {out_dir} is a file; name a folder")

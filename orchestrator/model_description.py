@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Union
 
+from fmus.errors import is_path
+
 from .errors import FmuLoadError, UnknownVariableError, suggest
 
 __all__ = ["Variable", "FmuInfo", "load_fmu_info", "NUMERIC", "RECORDABLE"]
@@ -120,6 +122,9 @@ def load_fmu_info(path: PathLike, component: str = "?") -> FmuInfo:
     """
     from fmpy.model_description import read_model_description
 
+    if not is_path(path):
+        raise FmuLoadError(f"component {component!r}: the FMU's path must be a file name (str or Path), not "
+                           f"{type(path).__name__}", component=component)
     path = Path(path).resolve()
     if not path.is_file():
         what = "is a folder, not an .fmu file" if path.is_dir() else "does not exist"

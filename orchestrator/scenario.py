@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from fmus.errors import AirbearingError
+from fmus.errors import AirbearingError, is_number, is_path
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_quantity", "QUANTITY_UNITS", "default_scenario_path", "KEYS",
            "keys_table", "read_toml"]
@@ -160,7 +160,8 @@ class Scenario:
         return p if p.is_absolute() else (self.base_dir / p)
 
     def validate(self) -> None:
-        """Raise :class:`ScenarioError` for an entry out of range."""
+        """Raise :class:`ScenarioError` for an entry of the wrong type or out of range."""
+        self._check_types()
         if not (math.isfinite(self.step) and self.step > 0):
             raise ScenarioError(f"step = {self.step!r} must be a finite number > 0 (s)")
         if not (math.isfinite(self.stop_time) and self.stop_time > self.start_time):
@@ -187,6 +188,27 @@ class Scenario:
         for key in self.convert:
             if "." not in key:
                 raise ScenarioError(f"convert: {key!r} must be an input written 'component.variable'")
+
+    def _check_types(self) -> None:
+        """A Scenario made in Python with an entry of the wrong type (a file's are checked as it is read): a
+        string for a list was read letter by letter, a list for a table failed with an AttributeError."""
+        def refuse(name: str, what: str) -> None:
+            raise ScenarioError(f"scenario {name} = {getattr(self, name)!r} must be {what}")
+        for name in ("start_time", "stop_time", "step", "steady_after"):
+            if not is_number(getattr(self, name)):
+                refuse(name, "a number of seconds")
+        for name in ("name", "description", "system", "algorithm", "estimator_initial"):
+            if not isinstance(getattr(self, name), str):
+                refuse(name, "a string")
+        for name in ("order", "seed_parameters", "outputs", "convert"):
+            value = getattr(self, name)
+            if not (value is None and name == "order") and (
+                    not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value)):
+                refuse(name, "a list of strings" + (" (or None)" if name == "order" else ""))
+        for name in ("parameters", "replace", "mapping", "cli_parameters"):
+            value = getattr(self, name)
+            if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+                refuse(name, "a dict keyed by strings")
 
 
 ESTIMATOR_INITIAL = ("auto", "given", "plant")
@@ -352,6 +374,8 @@ def load_scenario(path: Path | str) -> Scenario:
     """
     import difflib
 
+    if not is_path(path):
+        raise ScenarioError(f"load_scenario needs a scenario file's path (str or Path), not {type(path).__name__}")
     path = Path(path)
     data = read_toml(path, "scenario file")
     unknown = sorted(set(data) - _KNOWN)

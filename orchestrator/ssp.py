@@ -28,6 +28,8 @@ from typing import Optional, Union
 from xml.etree import ElementTree as ET
 
 from .archives import ArchiveError, parse_xml, remove_folder, safe_extract, temporary_folder
+from fmus.errors import is_path
+
 from .errors import FmuLoadError, SspError, suggest
 from .execution import OptionsError
 from .master import SignalTable, SimulationOptions, System
@@ -119,6 +121,10 @@ def write_ssp(system: System, path: Union[str, Path], options: Optional[Simulati
     -------
     Path
     """
+    if not isinstance(system, System):
+        raise TypeError(f"write_ssp needs a System, not {type(system).__name__}")
+    if not is_path(path):
+        raise SspError(f"write_ssp needs the SSP file's path (str or Path), not {type(path).__name__}")
     path = Path(path)
     system.check()
     tables = [c.name for c in system.components.values() if isinstance(c, SignalTable)]
@@ -313,6 +319,8 @@ def read_ssp(path: Union[str, Path], folder: Optional[Union[str, Path]] = None,
         If the file is no SSP or refers to missing resources; the master's own errors
         (unknown variables, refused connections) pass through.
     """
+    if not is_path(path):
+        raise SspError(f"read_ssp needs an SSP file's or folder's path (str or Path), not {type(path).__name__}")
     path = Path(path)
     if path.is_dir():
         base = path

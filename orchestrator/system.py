@@ -14,6 +14,8 @@ from typing import Any, Iterable, Mapping, Optional, Union
 
 import numpy as np
 
+from fmus.errors import is_flag
+
 from .errors import ConnectionError_, ParameterValueError, SystemDefinitionError, UnknownComponentError, UnknownVariableError, suggest
 from .model_description import RECORDABLE, FmuInfo, Variable, load_fmu_info
 
@@ -113,10 +115,34 @@ class Connection:
 
 
 def split_name(name: str) -> tuple[str, str]:
+    if not isinstance(name, str):
+        raise UnknownVariableError(f"{name!r} ({type(name).__name__}) is not a name: give a string of the form "
+                                   "'component.variable'", variable=str(name))
     comp, dot, var = name.partition(".")
     if not dot or not comp or not var:
         raise UnknownVariableError(f"{name!r} is not of the form 'component.variable'", variable=name)
     return comp, var
+
+
+def _check_new_name(name: object, components: Mapping[str, Component]) -> None:
+    """A new component's name: a non-empty string without '.', not in the system yet."""
+    if not isinstance(name, str) or not name or "." in name:
+        raise SystemDefinitionError(f"component name {name!r} must be a non-empty string and contain no '.'")
+    if name in components:
+        raise SystemDefinitionError(f"component {name!r} is already in the system")
+
+
+def _check_flags(where: str, **flags: object) -> None:
+    """True or False only: a string such as 'no' would be true."""
+    for option, value in flags.items():
+        if not is_flag(value):
+            raise SystemDefinitionError(f"{where}: {option} = {value!r} is not allowed: it must be True or False")
+
+
+def _check_mapping(where: str, option: str, value: object, what: str) -> None:
+    if value is not None and not isinstance(value, Mapping):
+        raise SystemDefinitionError(f"{where}: {option} must be a mapping of {what} (a dict), not "
+                                    f"{type(value).__name__}")
 
 
 class System:
@@ -159,10 +185,9 @@ class System:
         ------
         FmuLoadError, UnknownVariableError, ValueError
         """
-        if not name or "." in name:
-            raise SystemDefinitionError(f"component name {name!r} must be non-empty and contain no '.'")
-        if name in self.components:
-            raise SystemDefinitionError(f"component {name!r} is already in the system")
+        _check_new_name(name, self.components)
+        _check_flags(f"component {name!r}", nonfinite_ok=nonfinite_ok, isolate=isolate)
+        _check_mapping(f"component {name!r}", "parameters", parameters, "variable names to start values")
         info = load_fmu_info(path, name)
         comp = Component(name, info.path, {}, bool(nonfinite_ok), bool(isolate))
         self.components[name] = comp
@@ -199,11 +224,14 @@ class System:
         ValueError
             For a bad name, time stamps or column.
         """
-        if not name or "." in name:
-            raise SystemDefinitionError(f"component name {name!r} must be non-empty and contain no '.'")
-        if name in self.components:
-            raise SystemDefinitionError(f"component {name!r} is already in the system")
-        t = np.asarray(time, dtype=float)
+        _check_new_name(name, self.components)
+        _check_flags(f"table {name!r}", nonfinite_ok=nonfinite_ok)
+        _check_mapping(f"table {name!r}", "columns", columns, "output names to values")
+        _check_mapping(f"table {name!r}", "units", units, "output names to units")
+        try:
+            t = np.asarray(time, dtype=float)
+        except (TypeError, ValueError):
+            t = np.empty((0, 0))  # refused below, naming the time stamps
         if t.ndim != 1 or len(t) == 0 or not np.isfinite(t).all() or np.any(np.diff(t) <= 0.0):
             raise SystemDefinitionError(f"table {name!r}: the time stamps must be a non-empty, finite, strictly increasing "
                              "1-D sequence")
@@ -212,8 +240,12 @@ class System:
         units = dict(units or {})
         variables, data = {}, []
         for j, (col, values) in enumerate(columns.items()):
-            v = np.asarray(values, dtype=float)
-            if not col or "." in col or v.shape != t.shape:
+            try:
+                v = np.asarray(values, dtype=float)
+            except (TypeError, ValueError):
+                raise SystemDefinitionError(f"table {name!r}: column {col!r} must hold numbers "
+                                            f"({str(values)[:40]!r} does not)") from None
+            if not isinstance(col, str) or not col or "." in col or v.shape != t.shape:
                 raise SystemDefinitionError(f"table {name!r}: column {col!r} must be named without '.' and have "
                                  f"{len(t)} values (has shape {v.shape})")
             variables[col] = Variable(col, j, "Real", "output", "discrete", units.get(col), None, None)
@@ -232,6 +264,7 @@ class System:
 
     def set_parameters(self, values: Mapping[str, Value]) -> None:
         """Set start values by ``"component.variable"`` (scenario-level overrides)."""
+        _check_mapping("set_parameters", "values", values, "'component.variable' names to start values")
         for name, value in values.items():
             self.set_parameter(name, value)
 
@@ -271,6 +304,7 @@ class System:
         """
         sc, sv = split_name(start)
         ec, ev = split_name(end)
+        _check_flags(f"connection {start} -> {end}", convert=convert, feedback=feedback)
         conn = Connection(sc, sv, ec, ev, bool(convert), bool(feedback))
         self._check_connection(conn)
         self.connections.append(conn)

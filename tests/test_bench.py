@@ -270,6 +270,21 @@ def test_an_option_of_the_wrong_type_is_named_when_made(name, value, says):
     assert BenchOptions(rest_rate=np.float64(0.01), align=np.bool_(False), mag_dev_samples=None).align == False  # noqa: E712
 
 
+def test_run_bench_and_read_recording_name_a_wrong_argument(tmp_path):
+    """run_bench(None, ...) and read_recording(None) were "expected str, bytes or os.PathLike object, not
+    NoneType"; options given as a dict, "'dict' object has no attribute 'source'". Refused before the
+    output folder is made."""
+    from fmus.player.recording import RecordingError, read_recording
+
+    with pytest.raises(BenchError, match=r"run_bench needs the recording's path \(str or Path\), not NoneType"):
+        run_bench(None, tmp_path / "out")
+    with pytest.raises(TypeError, match=r"run_bench's options must be a BenchOptions .* not dict"):
+        run_bench(tmp_path / "r.csv", tmp_path / "out", {"align": False})
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(RecordingError, match=r"a recording is named by its file's path \(str or Path\), not int"):
+        read_recording(42)
+
+
 def test_jittered_or_rounded_stamps_are_replayed_on_the_uniform_grid_and_a_gap_is_named():
     """Stamps rounded to the millisecond or jittered by a fifth of a step (a logger's clock) are replayed on the
     least-squares grid: the core's attitude as from the exact stamps (to 1e-5 in the quaternion, 1e-3 deg: the

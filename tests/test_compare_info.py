@@ -163,3 +163,15 @@ def test_compare_reads_a_regression_baseline_csv_gz(run, tmp_path):
     code, out, err = run("compare", str(tmp_path / "base.csv.gz"), str(tmp_path / "now.csv"))
     assert code == 0, err
     assert "plant.phi" in out and "0.05" in out
+
+
+def test_load_and_compare_name_a_wrong_argument():
+    """load_run(None) was "expected str, bytes or os.PathLike object, not NoneType", compare_runs("ab")
+    "'str' object has no attribute 'time'"."""
+    from orchestrator.compare import CompareError, compare_runs, load_run
+
+    with pytest.raises(CompareError, match=r"load_run needs a results folder's or file's path \(str or Path\), not "
+                                           r"NoneType"):
+        load_run(None)
+    with pytest.raises(CompareError, match=r"compare_runs needs runs \(orchestrator.compare.load_run\(path\)\), not str"):
+        compare_runs("ab")

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import (AlgebraicLoopError, ConnectionError_, CosimError, FmuLoadError,
-                                 NonFiniteOutputError, OrderError, SspError, StepError, UnknownVariableError)
+                                 NonFiniteOutputError, OrderError, SspError, StepError, SystemDefinitionError,
+                                 UnknownVariableError)
 from orchestrator.master import SimulationOptions, System, derive_order, simulate
 from orchestrator.results import read_csv
 
@@ -533,3 +534,47 @@ def test_simulate_names_what_it_was_given_instead_of_a_system(tmp_path):
         simulate(None, SimulationOptions(stop_time=1.0, step=0.1))
     with pytest.raises(TypeError, match=r"simulate needs a System, not str: .*read_ssp"):
         simulate("sys.ssp", SimulationOptions(stop_time=1.0, step=0.1))
+
+
+def test_building_a_system_refuses_values_a_python_caller_gets_wrong(test_fmus):
+    """Found by trying the API: a truthy string taken as a flag (nonfinite_ok = "no" let NaN through,
+    isolate = "no" forked a worker), and bare errors from deep inside: "argument of type 'int' is not
+    iterable" (a number as a name), "'list' object has no attribute 'items'" (parameters or columns as a
+    list), "'int' object has no attribute 'partition'" (a number as a connection's end), "could not
+    convert string to float" (a table's column of text). Each is now one line naming what was wrong."""
+    fmu = test_fmus["source"]
+    cases = [
+        (lambda s: s.add_component(1, fmu), SystemDefinitionError, r"component name 1 must be a non-empty string"),
+        (lambda s: s.add_component("a", None), FmuLoadError, r"component 'a': the FMU's path must be a file name"),
+        (lambda s: s.add_component("a", fmu, parameters=[("offset", 1.0)]), SystemDefinitionError,
+         r"component 'a': parameters must be a mapping .* not list"),
+        (lambda s: s.add_component("a", fmu, nonfinite_ok="no"), SystemDefinitionError,
+         r"component 'a': nonfinite_ok = 'no' is not allowed: it must be True or False"),
+        (lambda s: s.add_component("a", fmu, isolate="no"), SystemDefinitionError, r"isolate = 'no' is not allowed"),
+        (lambda s: s.add_table("t", [0.0, 1.0], [1.0, 2.0]), SystemDefinitionError,
+         r"table 't': columns must be a mapping .* not list"),
+        (lambda s: s.add_table("t", "abc", {"x": [1.0]}), SystemDefinitionError, r"table 't': the time stamps must be"),
+        (lambda s: s.add_table("t", [0.0, 1.0], {"x": ["a", "b"]}), SystemDefinitionError,
+         r"table 't': column 'x' must hold numbers"),
+        (lambda s: s.add_table("t", [0.0, 1.0], {"x": [1.0, 2.0]}, units=["m"]), SystemDefinitionError,
+         r"table 't': units must be a mapping"),
+        (lambda s: s.add_table("t", [0.0, 1.0], {"x": [1.0, 2.0]}, nonfinite_ok="no"), SystemDefinitionError,
+         r"table 't': nonfinite_ok = 'no'"),
+        (lambda s: s.set_parameters(["source.offset"]), SystemDefinitionError, r"set_parameters: values must be a mapping"),
+        (lambda s: s.connect(1, "gain.u"), UnknownVariableError, r"1 \(int\) is not a name"),
+        (lambda s: s.connect("source.y", "gain.u", feedback="no"), SystemDefinitionError,
+         r"connection source.y -> gain.u: feedback = 'no' is not allowed"),
+    ]
+    for make, error, message in cases:
+        system = System()
+        system.add_component("source", fmu)
+        system.add_component("gain", test_fmus["gain"])
+        with pytest.raises(error, match=message):
+            make(system)
+        assert set(system.components) == {"source", "gain"} and system.connections == []  # nothing half-added
+    with pytest.raises(UnknownVariableError, match=r"1 \(int\) is not a name"):
+        simulate(chain(test_fmus), SimulationOptions(stop_time=0.2, step=0.1), outputs=[1])
+    system = System()
+    system.add_component("a", fmu, nonfinite_ok=np.bool_(True))  # numpy's booleans are flags
+    system.add_table("t", np.arange(2.0), {"x": np.arange(2.0)})
+    assert system.components["a"].nonfinite_ok is True

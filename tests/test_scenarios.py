@@ -145,6 +145,30 @@ def test_wrong_keys_and_types_name_the_key(tmp_path, line, message):
         load_scenario(path)
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("stop_time", "a", r"scenario stop_time = 'a' must be a number of seconds"),
+    ("outputs", "plant.*", r"scenario outputs = 'plant.\*' must be a list of strings"),
+    ("order", "plant", r"scenario order = 'plant' must be a list of strings \(or None\)"),
+    ("convert", "plant.u_x", r"scenario convert = 'plant.u_x' must be a list of strings"),
+    ("parameters", [1], r"scenario parameters = \[1\] must be a dict keyed by strings"),
+    ("replace", ["plant"], r"scenario replace = \['plant'\] must be a dict"),
+    ("name", 3, r"scenario name = 3 must be a string"),
+])
+def test_a_scenario_made_in_python_is_checked_as_a_file_is(tmp_path, field, value, message):
+    """A Scenario made in Python with an entry of the wrong type: an outputs string was read letter by
+    letter (the run then failed inside), an order string too, convert named 'p', 'l', 'a', ..., a list
+    for parameters was "'list' object has no attribute 'items'", a name 3 ran. run_scenario now checks it
+    (Scenario.validate) before anything is built or written."""
+    from orchestrator.experiment import run_scenario
+    from orchestrator.scenario import Scenario
+
+    with pytest.raises(ScenarioError, match=message):
+        run_scenario(Scenario(stop_time=1.0).with_overrides(**{field: value}), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ScenarioError, match=r"load_scenario needs a scenario file's path \(str or Path\), not NoneType"):
+        load_scenario(None)
+
+
 def test_parameters_per_component_equal_the_dotted_names(tmp_path):
     """[parameters.plant] J_xx = 1, plant.J_xx = 1 under [parameters] and "plant.J_xx" = 1: one scenario."""
     forms = ['[parameters]\n"plant.J_xx" = 1.5\n"controller.k_db" = "2 deg"\n',

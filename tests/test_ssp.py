@@ -96,3 +96,15 @@ def test_a_connector_that_contradicts_the_fmu_is_refused(test_fmus, tmp_path):  
         with pytest.raises(SspError, match=message):
             read_ssp(_edited(path, tmp_path, old, new, "edited.ssp"), tmp_path / "x")
     assert list(read_ssp(path, tmp_path / "y").system.components) == ["source", "gain", "gain2"]
+
+
+def test_read_and_write_name_a_wrong_argument(tmp_path):
+    """read_ssp(None) was "expected str, bytes or os.PathLike object, not NoneType", write_ssp(None, path)
+    "'NoneType' object has no attribute 'check'"."""
+    with pytest.raises(SspError, match=r"read_ssp needs an SSP file's or folder's path \(str or Path\), not NoneType"):
+        read_ssp(None)
+    with pytest.raises(TypeError, match=r"write_ssp needs a System, not NoneType"):
+        write_ssp(None, tmp_path / "x.ssp")
+    with pytest.raises(SspError, match=r"write_ssp needs the SSP file's path \(str or Path\), not int"):
+        write_ssp(System(), 42)
+    assert list(tmp_path.iterdir()) == []

@@ -55,7 +55,7 @@ from typing import Optional, Union
 
 import numpy as np
 
-from ..errors import AirbearingError
+from ..errors import AirbearingError, is_path
 
 __all__ = ["G0", "Recording", "RecordingError", "read_recording", "read_recording_csv", "write_recording_csv",
            "read_broad_mat", "hamilton_product", "ours_to_reference_quaternion", "reference_to_ours_quaternion",
@@ -224,6 +224,8 @@ def _ned_from(frame: str, v) -> tuple:
 
 def _existing_file(path: Union[str, Path]) -> Path:
     """``path`` if it is a file; else the error that says what it is."""
+    if not is_path(path):
+        raise RecordingError(f"a recording is named by its file's path (str or Path), not {type(path).__name__}")
     path = Path(path)
     if path.is_dir():
         raise RecordingError(f"recording {path} is a folder, not a file: name the recording file (.csv or .mat)")
@@ -539,7 +541,7 @@ def read_broad_mat(path: Union[str, Path]) -> Recording:
 
 def read_recording(path: Union[str, Path]) -> Recording:
     """A recording by file type: ``.mat`` (BROAD) or the CSV format (anything else)."""
-    path = Path(path)
+    path = _existing_file(path)
     if path.suffix.lower() == ".mat":
         return read_broad_mat(path)
     return read_recording_csv(path)

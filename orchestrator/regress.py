@@ -273,6 +273,10 @@ def run_case(case: RegressionCase, fmu_dir: Optional[Path] = None,
     """
     from .experiment import run_scenario
 
+    if not isinstance(case, RegressionCase):
+        raise TypeError(f"run_case takes a RegressionCase, not {type(case).__name__}: read a case file with "
+                        "orchestrator.regress.select_cases(paths)")
+
     start = _time.perf_counter()
     scenario = case_scenario(case, fmu_dir)
     with tempfile.TemporaryDirectory(prefix=f"airbearing_regress_{case.name}_") as tmp:
@@ -701,11 +705,14 @@ def select_cases(paths: Sequence[str] = (), baseline_dir: Optional[Path] = None)
     CaseFileError
         For a path that is neither, or an invalid case file.
     """
+    from .regress_case import _path_list
+
     builtins = {c.name: c for c in builtin_cases(baseline_dir)}
-    if not paths:
+    if paths is None or (isinstance(paths, (list, tuple, str)) and not paths):
         return list(builtins.values())
     cases = []
-    for p in paths:
+    for p in _path_list("select_cases", paths):
+        p = str(p)
         if not Path(p).exists() and p in builtins:
             cases.append(builtins[p])
         elif not Path(p).exists():

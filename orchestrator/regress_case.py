@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-from fmus.errors import AirbearingError  # a standard-library-only module
+from fmus.errors import AirbearingError, is_path
 
 __all__ = ["RegressionCase", "CaseFileError", "Tolerance", "SignalRule", "load_case", "find_cases",
            "builtin_cases", "builtin_case_dir", "case_name", "unique_cases", "name_matches", "METRIC_TOLERANCES",
@@ -349,6 +349,8 @@ def load_case(path: Path | str, baseline_dir: Optional[Path] = None) -> Regressi
     """
     from .scenario import parse_quantity
 
+    if not is_path(path):
+        raise CaseFileError(f"load_case needs a case file's path (str or Path), not {type(path).__name__}")
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -440,8 +442,7 @@ def find_cases(paths: Sequence[Path | str], baseline_dir: Optional[Path] = None,
         For a path that does not exist, a folder without case files, an invalid case file,
         or two cases of the same name sharing one baseline folder.
     """
-    if isinstance(paths, (str, Path)):  # one path, not the characters of one
-        paths = [paths]
+    paths = _path_list("find_cases", paths)
     cases = []
     for p in paths:
         p = Path(p)
@@ -457,6 +458,17 @@ def find_cases(paths: Sequence[Path | str], baseline_dir: Optional[Path] = None,
         else:
             raise CaseFileError(f"no case file or folder {p}")
     return unique_cases(cases)
+
+
+def _path_list(caller: str, paths: object) -> list:
+    """``paths`` as a list of paths: one path is one (not the characters of one); anything but paths is
+    refused naming the caller."""
+    if is_path(paths):
+        return [paths]
+    if not isinstance(paths, (list, tuple)) or not all(is_path(p) for p in paths):
+        raise CaseFileError(f"{caller} needs case files', folders' or built-in cases' names (a str, a Path or a list "
+                            f"of them), not {paths!r}")
+    return list(paths)
 
 
 def unique_cases(cases: Sequence[RegressionCase]) -> list[RegressionCase]:

@@ -293,3 +293,16 @@ def test_analyse_results_folder_end_to_end(tmp_path):
         assert m["valid"]
         assert m["amplitude_deg"] == pytest.approx(1.02, abs=0.02)
     assert written["linear"]["loops"]["x"]["unit"]["no_filter"]["stable"] is True
+
+
+def test_analyse_names_a_wrong_argument(tmp_path):
+    """analyse(42, out) and analyse(None, None) were "expected str, bytes or os.PathLike object"."""
+    from orchestrator.analysis import analyse
+    from orchestrator.analysis.results import AnalysisInputError
+
+    with pytest.raises(AnalysisInputError, match=r"analyse needs a results folder's or file's path \(str or Path\) "
+                                                 r"or None, not int"):
+        analyse(42, tmp_path / "a")
+    with pytest.raises(AnalysisInputError, match=r"analyse needs an output folder's path \(str or Path\), not NoneType"):
+        analyse(None, None)
+    assert not (tmp_path / "a").exists()

@@ -431,6 +431,26 @@ def test_find_cases_takes_one_path_as_one_path(lab):
     assert [c.name for c in find_cases(str(lab / "cases"))] == [c.name for c in find_cases([lab / "cases"])]
 
 
+def test_select_cases_and_the_case_readers_take_one_path_and_name_a_wrong_argument(lab):
+    """select_cases("cases") looked for "c", "a", ... as find_cases had ("no case file or folder c"); a
+    None or a number was "expected str, bytes or os.PathLike object" (load_case, find_cases, select_cases),
+    run_case(None) "'NoneType' object has no attribute 'scenario'". One path is one; the rest is named."""
+    from orchestrator.regress import run_case, select_cases
+    from orchestrator.regress_case import CaseFileError, find_cases, load_case
+
+    assert [c.name for c in select_cases(str(lab / "cases"))] == [c.name for c in find_cases([lab / "cases"])]
+    assert [c.name for c in select_cases("chapter6_fkeq")] == ["chapter6_fkeq"]
+    assert len(select_cases()) == len(select_cases([])) > 1  # no path: the built-in cases
+    for call, name in ((lambda: select_cases([1]), "select_cases"), (lambda: find_cases(None), "find_cases"),
+                       (lambda: find_cases([lab / "cases", None]), "find_cases")):
+        with pytest.raises(CaseFileError, match=rf"^{name} needs case files', folders' or built-in cases' names"):
+            call()
+    with pytest.raises(CaseFileError, match=r"load_case needs a case file's path \(str or Path\), not NoneType"):
+        load_case(None)
+    with pytest.raises(TypeError, match=r"run_case takes a RegressionCase, not NoneType"):
+        run_case(None)
+
+
 def test_regress_and_run_scenario_take_what_a_caller_would_pass(lab, built_fmus, fmu_dir, tmp_path):
     """regress(["case.toml"]) was "'str' object has no attribute 'baseline_paths'"; run_scenario of a
     scenario file's path was "'str' object has no attribute 'mapping'": the path is read, the str named."""

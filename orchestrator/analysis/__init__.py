@@ -25,6 +25,8 @@ from typing import Any, Optional
 
 import numpy as np
 
+from fmus.errors import is_path
+
 from .limit_cycle import (RelayDeadZone, describing_function_analysis, measure_limit_cycle,
                           minimum_impulse_bit_prediction, rate_lattice_residual, simulate_axis,
                           switching_line_prediction, wall_exit_speeds)
@@ -451,6 +453,11 @@ def analyse(results_dir: Path | None, out_dir: Path, *, ssp: Optional[Path] = No
     from .report import headline, markdown
     from .run_analysis import OUR_MODELS, analyse_components, run_components
 
+    if results_dir is not None and not is_path(results_dir):
+        raise AnalysisInputError(f"analyse needs a results folder's or file's path (str or Path) or None, not "
+                                 f"{type(results_dir).__name__}")
+    if not is_path(out_dir):
+        raise AnalysisInputError(f"analyse needs an output folder's path (str or Path), not {type(out_dir).__name__}")
     out_dir = Path(out_dir)
     params = LoopParameters()
     source: dict = {"kind": "defaults"}

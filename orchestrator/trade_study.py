@@ -31,6 +31,8 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from fmus.errors import is_number, is_path
+
 from .scenario import Scenario, load_scenario
 
 __all__ = ["Tuning", "Manoeuvre", "TUNINGS", "MANOEUVRES", "COLUMNS", "GAS_SAVING_GOAL", "METRIC_BAND", "run_trade_study",
@@ -257,8 +259,16 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
     from .experiment import build_system, json_ready
     from .master import simulate
 
+    if not is_number(seeds) or not isinstance(seeds, (int, np.integer)):
+        raise ValueError(f"--seeds {seeds!r}: a whole number of seeds is needed")
     if seeds < 1:
         raise ValueError(f"--seeds {seeds}: at least 1 seed is needed")
+    if not is_path(out_dir):
+        raise ValueError(f"run_trade_study's out_dir must be a folder's path (str or Path), not {type(out_dir).__name__}")
+    for name, items, kind in (("tunings", tunings, Tuning), ("manoeuvres", manoeuvres, Manoeuvre)):
+        if not isinstance(items, (list, tuple)) or not items or not all(isinstance(i, kind) for i in items):
+            raise ValueError(f"run_trade_study's {name} must be a non-empty sequence of {kind.__name__} "
+                             f"(orchestrator.trade_study.{kind.__name__}), not {str(items)[:80]!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_scenario(_SCENARIOS / "chapter6_fkeq.toml")

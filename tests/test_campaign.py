@@ -311,3 +311,36 @@ def test_statistics_of_a_metric_no_run_could_compute():
     assert stats["settling_time_s"]["n"] == 2 and stats["settling_time_s"]["mean"] == 2.0
     table["valve_firings"] = pd.array([4, None, 6], dtype="Int64")
     assert statistics(table, ["valve_firings"])["valve_firings"]["mean"] == 5.0
+
+
+def test_the_campaign_api_names_a_wrong_argument(tmp_path):
+    """Found by trying the API: parse_vary(None) and a design of strings were AttributeErrors, runs = "3" a
+    TypeError from a comparison, workers = "2" another; grid = "no" and plots = "no" were taken as true and a
+    campaign_seed of text ran. Each is one line naming the argument; nothing is written."""
+    from orchestrator.campaign import CampaignError, make_design, parse_vary, run_campaign
+
+    v = parse_vary("plant.T_q=0.04:0.05:3")
+    design = make_design(SCENARIO, [v])
+    for call, message in (
+            (lambda: parse_vary(None), r"a --vary specification is a string such as"),
+            (lambda: make_design(SCENARIO, v), r"variations must be a sequence of Variation: put the one in a list"),
+            (lambda: make_design(SCENARIO, ["plant.T_q=0.04:0.05:3"]), r"parse_vary\(spec\) makes one"),
+            (lambda: make_design(SCENARIO, [v], runs="3"), r"runs = '3' must be a whole number"),
+            (lambda: make_design(SCENARIO, [v], runs=2.5), r"runs = 2.5 must be a whole number"),
+            (lambda: make_design(SCENARIO, [v], grid="no"), r"grid = 'no' is not allowed: it must be True or False"),
+            (lambda: make_design(SCENARIO, [v], campaign_seed="x"), r"campaign_seed = 'x' must be a whole number"),
+            (lambda: run_campaign(SCENARIO, design, None, workers=0), r"out_dir must be a folder's path"),
+            (lambda: run_campaign(SCENARIO, design, tmp_path / "c", workers="2"), r"workers = '2' must be a whole"),
+            (lambda: run_campaign(SCENARIO, design, tmp_path / "c", workers=0, plots="no"),
+             r"plots = 'no' is not allowed"),
+            (lambda: run_campaign(SCENARIO, ["run"], tmp_path / "c", workers=0), r"design must be a list of RunSpec"),
+            (lambda: run_campaign(SCENARIO, design, tmp_path / "c", workers=0, trajectories=1),
+             r"trajectories = 1 must be a folder's path or URL")):
+        with pytest.raises(CampaignError, match=message):
+            call()
+    with pytest.raises(TypeError, match=r"make_design needs a Scenario"):
+        make_design(None, [v])
+    with pytest.raises(TypeError, match=r"run_campaign needs a Scenario"):
+        run_campaign(None, design, tmp_path / "c", workers=0)
+    assert not (tmp_path / "c").exists()
+    assert len(make_design(SCENARIO, [v, parse_vary("seed")], runs=np.int64(2), grid=np.bool_(True))) == 6  # numpy's

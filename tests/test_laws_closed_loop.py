@@ -145,6 +145,23 @@ def test_cli_trade_study_refuses_no_seeds_in_one_line(tmp_path, capsys):
     assert code == 2 and err == "airbearing: error: --seeds 0: at least 1 seed is needed\n"
 
 
+def test_run_trade_study_names_a_wrong_argument(tmp_path):
+    """seeds = "2" was "'<' not supported between instances of 'str' and 'int'", a tuning given as a tuple
+    failed inside the first run, out_dir None at the end; each is now named before anything runs."""
+    from orchestrator.trade_study import MANOEUVRES, TUNINGS, run_trade_study
+
+    for kwargs, message in ((dict(seeds="2"), r"--seeds '2': a whole number of seeds is needed"),
+                            (dict(tunings=[("bang_bang", "document")]), r"tunings must be a non-empty sequence of Tuning"),
+                            (dict(tunings=[]), r"tunings must be a non-empty sequence of Tuning"),
+                            (dict(manoeuvres="chapter6"), r"manoeuvres must be a non-empty sequence of Manoeuvre")):
+        with pytest.raises(ValueError, match=message):
+            run_trade_study(tmp_path / "t", **{"seeds": 1, "tunings": TUNINGS[:1], "manoeuvres": MANOEUVRES[:1],
+                                               **kwargs})
+    with pytest.raises(ValueError, match=r"out_dir must be a folder's path \(str or Path\), not NoneType"):
+        run_trade_study(None, seeds=1)
+    assert not (tmp_path / "t").exists()
+
+
 def test_cli_simulate_a_law_scenario_records_gas_in_the_summary(built_fmus, fmu_dir, tmp_path, capsys):
     import json
 

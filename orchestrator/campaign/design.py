@@ -19,7 +19,7 @@ import numpy as np
 from ..scenario import QUANTITY_UNITS, Scenario, parse_quantity
 from ..seeds import SEED_MAX
 
-from fmus.errors import AirbearingError
+from fmus.errors import AirbearingError, is_flag, is_number
 
 __all__ = ["CampaignError", "Variation", "RunSpec", "parse_vary", "make_design", "parse_value", "MAX_RUNS"]
 
@@ -102,6 +102,8 @@ def parse_vary(spec: str, max_points: int = MAX_RUNS) -> Variation:
     ------
     CampaignError
     """
+    if not isinstance(spec, str):
+        raise CampaignError(f"a --vary specification is a string such as 'plant.J_xx=1.0:2.0:5', not {spec!r}")
     name, sep, rhs = spec.partition("=")
     name = name.strip()
     if name == "seed":
@@ -189,6 +191,20 @@ def _check_points(spec: str, n: int, max_points: int) -> None:
                             "raise --max-runs if you mean it")
 
 
+def is_whole(value: object) -> bool:
+    """An int (numpy's too), not a bool or a float."""
+    return is_number(value) and isinstance(value, (int, np.integer))
+
+
+def check_variations(variations: object) -> None:
+    """A sequence of :class:`Variation` (a string is a specification still to parse: :func:`parse_vary`)."""
+    if isinstance(variations, Variation):
+        raise CampaignError("variations must be a sequence of Variation: put the one in a list")
+    if not isinstance(variations, (list, tuple)) or not all(isinstance(v, Variation) for v in variations):
+        raise CampaignError(f"variations must be a sequence of Variation (parse_vary(spec) makes one from a "
+                            f"--vary specification), not {variations!r}"[:300])
+
+
 def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optional[int] = None,
                 grid: bool = False, campaign_seed: int = 0, max_runs: int = MAX_RUNS) -> list[RunSpec]:
     """The runs of a campaign.
@@ -213,6 +229,17 @@ def make_design(scenario: Scenario, variations: Sequence[Variation], runs: Optio
     ------
     CampaignError
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"make_design needs a Scenario (orchestrator.scenario.load_scenario), not "
+                        f"{type(scenario).__name__}")
+    check_variations(variations)
+    for name, value in (("runs", runs), ("max_runs", max_runs)):
+        if value is not None and not is_whole(value):
+            raise CampaignError(f"{name} = {value!r} must be a whole number")
+    if not is_whole(campaign_seed) or campaign_seed < 0:
+        raise CampaignError(f"campaign_seed = {campaign_seed!r} must be a whole number >= 0 (--campaign-seed)")
+    if not is_flag(grid):
+        raise CampaignError(f"grid = {grid!r} is not allowed: it must be True or False")
     names = [v.name for v in variations]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

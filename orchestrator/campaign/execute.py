@@ -24,7 +24,9 @@ from typing import Any, Callable, Optional, Sequence
 from ..experiment import json_ready, parameter_value
 from ..scenario import Scenario, ScenarioError
 from . import shipping
-from .design import CampaignError, RunSpec, Variation
+from fmus.errors import is_flag, is_number, is_path
+
+from .design import CampaignError, RunSpec, Variation, check_variations, is_whole
 from .journal import Journal, iter_journal
 from .report import plots as make_plots
 from .report import statistics, write_tables
@@ -319,6 +321,29 @@ def _run_on_cluster(client, job: Job, archives: dict, todo: list, emit) -> tuple
             pass
 
 
+def _check_arguments(scenario, design, out_dir, workers, stop_time, trajectories, variations, **flags) -> None:
+    """run_campaign's arguments of the wrong type, named (a string for a flag would be true)."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"run_campaign needs a Scenario (orchestrator.scenario.load_scenario), not "
+                        f"{type(scenario).__name__}")
+    if design is not None and (not isinstance(design, (list, tuple)) or
+                               not all(isinstance(s, RunSpec) for s in design)):
+        raise CampaignError(f"design must be a list of RunSpec (orchestrator.campaign.make_design), not "
+                            f"{type(design).__name__}")
+    if not is_path(out_dir):
+        raise CampaignError(f"out_dir must be a folder's path (str or Path), not {type(out_dir).__name__}")
+    if not is_whole(workers):
+        raise CampaignError(f"workers = {workers!r} must be a whole number >= 0")
+    if stop_time is not None and not is_number(stop_time):
+        raise CampaignError(f"stop_time = {stop_time!r} must be a number of seconds (or None)")
+    if trajectories is not None and not is_path(trajectories):
+        raise CampaignError(f"trajectories = {trajectories!r} must be a folder's path or URL (or None)")
+    check_variations(variations)
+    for name, value in flags.items():
+        if not is_flag(value):
+            raise CampaignError(f"{name} = {value!r} is not allowed: it must be True or False")
+
+
 def run_campaign(scenario: Scenario, design: Sequence[RunSpec], out_dir: Path, *, workers: int = 2,
                  scheduler: Optional[str] = None, fmu_dir: Optional[Path] = None,
                  stop_time: Optional[float] = None, reuse: bool = True, plots: bool = True,
@@ -366,6 +391,8 @@ def run_campaign(scenario: Scenario, design: Sequence[RunSpec], out_dir: Path, *
         worker whose Python lacks the project or a dependency, a journal of another
         campaign to resume).
     """
+    _check_arguments(scenario, design, out_dir, workers, stop_time, trajectories, variations,
+                     reuse=reuse, plots=plots, resume=resume)
     if not design:
         raise CampaignError("the campaign has no runs")
     if workers < 0:

@@ -392,6 +392,23 @@ def test_csv_magnetometer_in_gauss_and_accelerometer_in_mg(tmp_path):
     np.testing.assert_allclose(read_recording_csv(p).mag[0], (20000.0, 0.0, 40000.0), rtol=1e-15)
 
 
+def test_a_csv_with_units_in_its_column_names_is_told_where_units_go(tmp_path):
+    """'gyro_x [deg/s]' or 'acc_x (g)', as many loggers write them: the missing columns are named with each
+    one's unit-suffixed match and the header keys that declare units; lower-case hints still come first."""
+    from fmus.player.recording import RecordingError
+
+    p = tmp_path / "units.csv"
+    p.write_text("time [s],gyro_x [deg/s],gyro_y [deg/s],gyro_z [deg/s],acc_x (g),acc_y (g),acc_z (g),"
+                 "mag_x [uT],mag_y [uT],mag_z [uT]\n0,0,0,0,0,0,-1,20,0,40\n0.1,0,0,0,0,0,-1,20,0,40\n")
+    with pytest.raises(RecordingError, match=r"\(a unit is not part of a column's name: time \[s\] -> time, "
+                                             r"gyro_x \[deg/s\] -> gyro_x, gyro_y \[deg/s\] -> gyro_y, \.\.\.; units "
+                                             r"go in the header keys, e\.g\. '# gyro_unit: deg/s'"):
+        read_recording_csv(p)
+    p.write_text(p.read_text().replace("time [s]", "Time"))
+    with pytest.raises(RecordingError, match=r"the names are lower case with '_': Time -> time\)"):
+        read_recording_csv(p)
+
+
 @pytest.mark.skipif(not BROAD_01.is_file(), reason="BROAD data not present")
 def test_broad_reader_and_its_magnetic_north():
     """The BROAD ENU frame is aligned with magnetic north (within a few degrees): no heading offset to remove."""

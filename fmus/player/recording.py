@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Union
@@ -352,6 +353,14 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
         near = [f"{folded[m]} -> {m}" for m in missing if m in folded]
         hint = f" (the names are lower case with '_': {', '.join(near[:3])}{', ...' if len(near) > 3 else ''})" \
             if near else ""
+        # "gyro_x [deg/s]", "acc_x (g)": a unit written into the name
+        bare = {re.sub(r"\s*[\[(].*[\])]\s*$", "", c).strip().lower().replace(" ", "_").replace("-", "_"): c
+                for c in columns}
+        with_unit = [f"{bare[m]} -> {m}" for m in missing if m in bare and bare[m] != m and m not in folded]
+        if with_unit:
+            hint += (f" (a unit is not part of a column's name: {', '.join(with_unit[:3])}"
+                     f"{', ...' if len(with_unit) > 3 else ''}; units go in the header keys, e.g. "
+                     "'# gyro_unit: deg/s', '# acc_unit: m/s^2', '# mag_unit: uT')")
         raise RecordingError(f"{path}: missing column(s) {', '.join(missing)}; the columns are "
                              f"{', '.join(columns)}{hint}")
     if columns[0] != "time":

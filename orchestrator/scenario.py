@@ -199,7 +199,7 @@ class Scenario:
                 refuse(name, "a number of seconds")
         for name in ("name", "description", "system", "algorithm", "estimator_initial"):
             if not isinstance(getattr(self, name), str):
-                refuse(name, "a string")
+                refuse(name, "a string" + (" ('reference', or an .ssp file's path as a str)" if name == "system" else ""))
         for name in ("order", "seed_parameters", "outputs", "convert"):
             value = getattr(self, name)
             if not (value is None and name == "order") and (

@@ -659,7 +659,31 @@ def compare_case(case: RegressionCase, run: CaseRun, baseline: Optional[Baseline
                                            note="the run no longer records it"))
             else:
                 report.checks.append(_compare_signal(case, col, now_t, run.signals[col], *base[col]))
+        report.checks = _one_check_per_row_change(report.checks)
     return report
+
+
+def _one_check_per_row_change(checks: list[Check]) -> list[Check]:
+    """The signals whose rows differ from the baseline's the same way (a changed step or stop time, a
+    hand-edited time column) as one failed check naming them, not one per signal: one cause, one line."""
+    groups: dict = {}
+    for c in checks:
+        if c.kind == "signal" and c.delta is None and c.note.startswith("not the same rows"):
+            groups.setdefault((c.baseline, c.now, c.note), []).append(c)
+    merged = {id(g[0]): g for g in groups.values() if len(g) > 1}
+    gone = {id(c) for g in merged.values() for c in g[1:]}
+    out = []
+    for c in checks:
+        if id(c) in gone:
+            continue
+        g = merged.get(id(c))
+        if g is not None:
+            names = [x.quantity for x in g]
+            shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+            c = replace(c, quantity=f"{len(names)} signals ({shown})",
+                        tolerance=g[0].tolerance if all(x.tolerance == g[0].tolerance for x in g) else "-")
+        out.append(c)
+    return out
 
 
 def _changes(case: RegressionCase, run: CaseRun, baseline: Optional[Baseline]) -> list[str]:

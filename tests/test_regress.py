@@ -594,3 +594,22 @@ def test_two_updates_of_one_baseline_at_once_the_second_is_refused(lab, capsys):
     assert f"short: baseline kept: its baseline {case.baseline_paths[0]} is being written by another regress " \
            "--update (pid " in out
     assert not case.baseline_paths[0].exists()
+
+
+@pytest.mark.integration
+def test_rows_changed_for_every_signal_is_one_line_not_one_per_signal(lab, built_fmus, fmu_dir, capsys):
+    """A run on other rows than its baseline's (here a stop time shortened in the case; a hand-edited time
+    column does the same) had one failed check per signal, 66 lines of one cause: the signals whose rows
+    differ the same way are one check naming how many and the first of them."""
+    case_file = lab / "cases" / "regress_short.toml"
+    run = ["regress", str(case_file), "--fmu-dir", str(fmu_dir)]
+    assert main(run + ["--update"]) == 0
+    capsys.readouterr()
+    _write(case_file, 'scenario = "../scenarios/short.toml"\nstop_time = 2.0\n')
+    assert main(run) == 1
+    lines = [line.strip() for line in capsys.readouterr().out.splitlines() if line.startswith("  ")]
+    rows = [line for line in lines if "not the same rows" in line]
+    assert len(rows) == 1, rows
+    assert rows[0] == ("short: signal 66 signals (plant.q_1, plant.q_2, plant.q_3, plant.q_4, ...): baseline 4 rows, "
+                       "now 3 rows, tolerance 1e-8 abs (not the same rows (every 20th, 0.0 .. 2.0 s); run --update if "
+                       "the change is meant)")

@@ -1038,7 +1038,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the most runs (and grid points) a campaign holds, checked before it starts "
                    "(default 100 000: orchestrator.campaign.design.MAX_RUNS)")
     c.add_argument("--campaign-seed", type=int, default=0, help="seed of the random draws (default 0)")
-    add_run_options(c, mapping=False)  # campaigns refuse name mappings (orchestrator/campaign/execute.py)
+    add_run_options(c)
     c.add_argument("--workers", type=int, default=2, help="local Dask worker processes (0: in this process)")
     c.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on an existing Dask cluster")
     c.add_argument("--no-reuse", action="store_true", help="load the FMUs again for every run (without it, this project's FMUs are "

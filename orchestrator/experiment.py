@@ -104,6 +104,14 @@ def scenario_outputs(scenario: Scenario, mappings: Optional[dict] = None) -> Opt
     return None if outputs == ["*"] else outputs
 
 
+def name_mappings(scenario: Scenario) -> dict[str, str]:
+    """The scenario's name mappings as ``"component.interface_name" -> "component.their_name"`` (only the names
+    that differ; empty without a ``[mapping]``)."""
+    tables = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+    return {f"{c}.{ours}": f"{c}.{theirs}" for c, table in tables.items() for ours, theirs in table.items()
+            if ours != theirs}
+
+
 def _map_name(name: str, mappings: dict[str, dict[str, str]]) -> str:
     comp, dot, var = name.partition(".")
     if not dot:

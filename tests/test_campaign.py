@@ -344,3 +344,46 @@ def test_the_campaign_api_names_a_wrong_argument(tmp_path):
         run_campaign(None, design, tmp_path / "c", workers=0)
     assert not (tmp_path / "c").exists()
     assert len(make_design(SCENARIO, [v, parse_vary("seed")], runs=np.int64(2), grid=np.bool_(True))) == 6  # numpy's
+
+
+def test_a_campaign_runs_a_replacement_through_its_name_mapping(built_fmus, fmu_dir, tmp_path):
+    """A replacement controller whose names differ (a saturated PD with att_roll ..., rate_x ..., cmd_x ...
+    and gains gain_angle, gain_rate) and its name-mapping file: a campaign refused it ("campaigns do not
+    support name-mapping files yet"). Now --vary and the scenario's parameters are written with the
+    interface's names and set under the replacement's (a varied gain changes the run), and the metrics read
+    the commands under the interface's names (the valve firings come from controller.u_*)."""
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from pythonfmu.builder import FmuBuilder
+
+    sources = Path(__file__).parent / "fmus_for_tests"
+    text = (sources / "ot_pd_controller.py").read_text()
+    text = (text.replace("class OtSaturatedPD", "class OtRenamedCampaignPD")
+            .replace('_ANGLES = ("phi", "theta", "psi")', '_ANGLES = ("att_roll", "att_pitch", "att_yaw")')
+            .replace('tuple(f"w_{x}" for x in _AXES) + tuple(f"{a}_ref" for a in _ANGLES)',
+                     'tuple(f"rate_{x}" for x in _AXES)')
+            .replace('getattr(self, a) - getattr(self, f"{a}_ref")', "getattr(self, a)")
+            .replace('getattr(self, f"w_{x}")', 'getattr(self, f"rate_{x}")')
+            .replace('Real(f"u_{x}"', 'Real(f"cmd_{x}"'))
+    script = tmp_path / "ot_renamed_campaign_pd.py"
+    script.write_text(text)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path, project_files=[]))
+    sys.modules.pop("ot_renamed_campaign_pd", None)
+    names = tmp_path / "names.toml"
+    names.write_text("[variables]\n" + "".join(f'{o} = "{t}"\n' for o, t in (
+        ("phi", "att_roll"), ("theta", "att_pitch"), ("psi", "att_yaw"), ("w_x", "rate_x"), ("w_y", "rate_y"),
+        ("w_z", "rate_z"), ("u_x", "cmd_x"), ("u_y", "cmd_y"), ("u_z", "cmd_z"), ("k_p", "gain_angle"),
+        ("k_d", "gain_rate"))))
+    scenario = dataclasses.replace(
+        SCENARIO, parameters={k: v for k, v in SCENARIO.parameters.items()
+                              if not k.startswith("controller.") or k in ("controller.k_p", "controller.k_d")},
+        replace={"controller": str(fmu)}, mapping={"controller": str(names)})
+    design = make_design(scenario, [parse_vary("controller.k_p=2,20")])
+    result = run_campaign(scenario, design, tmp_path / "c", workers=0, fmu_dir=fmu_dir, stop_time=10.0, plots=False)
+    table = result.table
+    assert list(table["status"]) == ["ok", "ok"], list(table["error"])
+    assert list(table["controller.k_p"]) == [2.0, 20.0]
+    assert table["valve_firings"].notna().all() and (table["valve_firings"] > 0).all()
+    assert table["valve_open_time_s"].iloc[0] != table["valve_open_time_s"].iloc[1]  # the gain reached the FMU

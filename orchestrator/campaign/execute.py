@@ -114,36 +114,39 @@ def prepare_job(scenario: Scenario, fmu_dir: Optional[Path], stop_time: Optional
     ------
     CampaignError, ScenarioError, CosimError
     """
-    from ..experiment import build_system
+    from ..experiment import build_system, name_mappings
     from ..regress import resolve_builtins
 
     if stop_time is not None:
         scenario = scenario.with_overrides(stop_time=float(stop_time))
         scenario.validate()
     scenario = resolve_builtins(scenario, fmu_dir)
-    if scenario.mapping:
-        raise CampaignError("campaigns do not support name-mapping files yet; use a replacement with the "
-                            "interface's names")
+    theirs = name_mappings(scenario)  # interface -> the replacement's names (a [mapping]; empty without)
+
+    def mapped(name: str) -> str:
+        return theirs.get(name, name)
+
     system, options = build_system(scenario, fmu_dir)
     varied = dict.fromkeys(n for s in design for n in s.parameters)
     for name in list(varied) + list(scenario.seed_parameters):
-        system.variable(name)
-    _check_values(system, design)
+        system.variable(mapped(name))
+    _check_values(system, design, mapped)
     from ..seeds import SeedError, seed_targets
 
-    targets = tuple(seed_targets(system, scenario.seed_parameters))
+    targets = tuple(seed_targets(system, [mapped(n) for n in scenario.seed_parameters]))
     if any(s.seed is not None for s in design) and not targets:
         raise SeedError("--vary seed has nothing to receive it: no component of the system has an Integer parameter "
                         "called 'seed'; name the seed parameter(s) in the scenario's seed_parameters")
     varied_seed = len({s.seed for s in design}) > 1
-    fixed = [n for n in targets if n in scenario.parameters or n in scenario.cli_parameters
-             or any(n in s.parameters for s in design)]
+    given = {mapped(n) for n in list(scenario.parameters) + list(scenario.cli_parameters)}
+    varied_here = {mapped(n) for n in varied}
+    fixed = [n for n in targets if n in given or n in varied_here]
     if varied_seed and targets and len(fixed) == len(targets):  # every one keeps its own value: the runs alike
         raise CampaignError(f"--vary seed varies the run's seed, but every seed parameter ({', '.join(fixed)}) has a "
                             "value of its own, which a seed does not overwrite; drop one so that the runs differ")
-    outputs = tuple(c for c in RECORDED if c.split(".")[0] in system.components
-                    and c.split(".")[1] in system.info(c.split(".")[0]).variables)
-    reference = tuple(parameter_value(system, f"controller.{a}_ref", 0.0) for a in _ANGLES)
+    outputs = tuple(mapped(c) for c in RECORDED if c.split(".")[0] in system.components
+                    and mapped(c).split(".")[1] in system.info(c.split(".")[0]).variables)
+    reference = tuple(parameter_value(system, mapped(f"controller.{a}_ref"), 0.0) for a in _ANGLES)
     steady = scenario.steady_after  # the window of docs/metrics.md, as simulate and regress use it
     archives = shipping.read_archives(dict.fromkeys(str(c.path) for c in system.components.values()
                                                     if c.path is not None))
@@ -152,15 +155,16 @@ def prepare_job(scenario: Scenario, fmu_dir: Optional[Path], stop_time: Optional
     except ValueError as exc:
         raise CampaignError(str(exc)) from None
     local = tuple(sorted({a.sha256: p for p, a in archives.items()}.items()))
-    own = tuple(n for n in targets if n in scenario.parameters or n in scenario.cli_parameters)
+    own = tuple(n for n in targets if n in given)
     job = Job(blueprint, options, targets, outputs, reference, steady, reuse,
-              None, local, trajectories, own)
+              None, local, trajectories, own, tuple(sorted(theirs.items())))
     return job, archives
 
 
-def _check_values(system, design: Sequence[RunSpec]) -> None:
+def _check_values(system, design: Sequence[RunSpec], mapped=lambda name: name) -> None:
     """Every varied value fits its parameter (type, unit) before any run starts: a value that does not is
-    the same mistake in every run that draws it (CampaignError naming the parameter and the value)."""
+    the same mistake in every run that draws it (CampaignError naming the parameter and the value); the
+    parameter under ``mapped(name)`` (a replacement's name)."""
     from ..errors import CosimError
 
     trial = copy.deepcopy(system)
@@ -172,7 +176,7 @@ def _check_values(system, design: Sequence[RunSpec]) -> None:
                 continue
             seen.add(key)
             try:
-                trial.set_parameter(name, value)
+                trial.set_parameter(mapped(name), value)
             except (CosimError, ScenarioError, ValueError) as exc:
                 raise CampaignError(f"--vary {name}: the value {value!r} does not fit: {exc}") from None
 
@@ -185,6 +189,8 @@ def _digests(scenario: Scenario, job: Job, design: Sequence[RunSpec]) -> dict:
                         [list(c) for c in job.blueprint.connections]],
              "options": [scenario.name, asdict(job.options), list(job.seed_parameters), list(job.outputs),
                          list(job.reference), job.steady_from]}
+    if job.names:  # (only then: the digests of a campaign without a mapping are as before)
+        parts["options"].append([list(pair) for pair in job.names])
 
     def h(obj) -> str:
         return hashlib.sha256(json.dumps(obj, sort_keys=True, default=repr).encode()).hexdigest()

@@ -107,6 +107,11 @@ class Job:
     own_seeds : tuple of str
         Seed parameters with a value of their own (the scenario's parameters, ``--set``): a run's
         seed does not overwrite them, as in a single run (:func:`orchestrator.experiment.resolve_system`).
+    names : tuple
+        ``(interface name, the replacement's name)`` pairs of the scenario's name mappings: a run's
+        varied parameters are set, and ``controller.k_db`` read, under the replacement's names, and
+        the recorded columns are handed to the metrics under the interface's (``outputs`` are the
+        replacement's names; a trajectory keeps them, as a single run's results file does).
     """
 
     blueprint: Blueprint
@@ -120,6 +125,7 @@ class Job:
     local_paths: tuple = ()
     trajectories: Optional[str] = None
     own_seeds: tuple = ()
+    names: tuple = ()
 
 
 # -- per worker process and thread -----------------------------------------------------------------
@@ -281,18 +287,23 @@ def execute_run(job: Job, spec: RunSpec, paths: Mapping[str, str]) -> dict:
     trajectory = None
     try:
         system = copy.deepcopy(system_for(job.blueprint, paths))
-        system.set_parameters(spec.parameters)
+        theirs = dict(job.names)
+        parameters = {theirs.get(name, name): value for name, value in spec.parameters.items()}
+        system.set_parameters(parameters)
         if spec.seed is not None:  # plant.seed as given, every other seed parameter derived (orchestrator/seeds.py)
             for name, value in assign_seeds(system, int(spec.seed), job.seed_parameters).items():
                 # a seed parameter varied or given a value of its own keeps it, as in a single run
-                if name not in spec.parameters and name not in job.own_seeds:
+                if name not in parameters and name not in job.own_seeds:
                     system.set_parameter(name, value)
-        k_db = parameter_value(system, "controller.k_db", math.radians(1.0))
+        k_db = parameter_value(system, theirs.get("controller.k_db", "controller.k_db"), math.radians(1.0))
         if job.reuse:
             result = _pool().run(system, job.options, list(job.outputs))
         else:
             result = simulate(system, job.options, outputs=list(job.outputs))
         columns = result.as_dict()
+        if theirs:  # the metrics read the interface's names
+            ours = {t: i for i, t in theirs.items()}
+            columns = {ours.get(name, name): values for name, values in columns.items()}
         metrics = summarize_loop(columns, dead_band=k_db, reference=job.reference, after=job.steady_from)
         row.update(_flat_metrics(metrics, columns))
         if job.trajectories is not None:

@@ -542,11 +542,28 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_trade_study(args) -> int:
-    from .trade_study import run_trade_study
+    from .trade_study import TUNINGS, Tuning, run_trade_study
 
     if args.seeds < 1:
         raise UsageError(f"--seeds {args.seeds}: at least 1 seed is needed")
-    doc = run_trade_study(_out_folder(args.out), seeds=args.seeds, fmu_dir=args.fmu_dir,
+    controllers = _parse_pairs(args.controller, "--controller")
+    mappings = _parse_pairs(args.mapping, "--mapping")
+    stray = [label for label in mappings if label not in controllers]
+    if stray:
+        raise UsageError(f"--mapping {stray[0]}=...: no --controller {stray[0]}=PATH.fmu to map; the label is the "
+                         "controller's")
+    taken = {t.law for t in TUNINGS}
+    for label, path in controllers.items():
+        if label in taken:
+            raise UsageError(f"--controller {label}=...: {label} is one of our laws' labels; give yours another")
+        if not Path(path).is_file():
+            raise InputError(f"--controller {label}={path}: no such FMU file")
+    for label, path in mappings.items():
+        if not Path(path).is_file():
+            raise InputError(f"--mapping {label}={path}: no such name-mapping file")
+    tunings = TUNINGS + tuple(Tuning(label, Path(path).name, fmu=path, mapping=mappings.get(label))
+                              for label, path in controllers.items())
+    doc = run_trade_study(_out_folder(args.out), seeds=args.seeds, fmu_dir=args.fmu_dir, tunings=tunings,
                           log=lambda line: print(line, file=sys.stderr))
     print(f"{'law':12s} {'tuning':28s} {'manoeuvre':9s} {'settling s':>10s} {'RMS deg':>8s} {'max deg':>8s} "
           f"{'firings':>8s} {'gas g':>7s}")
@@ -1081,6 +1098,10 @@ def _parser() -> argparse.ArgumentParser:
     ts.add_argument("--seeds", type=int, default=2, help="seeds 1..N of the plant's noise (default 2)")
     ts.add_argument("--out", type=_path, required=True, help="output folder")
     ts.add_argument("--fmu-dir", type=_path, default=None, help="build folder of our FMUs")
+    ts.add_argument("--controller", action="append", metavar="LABEL=PATH.fmu",
+                    help="also run a controller FMU of your own, shown as LABEL (repeatable; docs/laws.md)")
+    ts.add_argument("--mapping", action="append", metavar="LABEL=MAP.toml",
+                    help="name-mapping file of that controller when its names differ from the interface's")
     ts.set_defaults(func=cmd_trade_study)
 
     he = sub.add_parser("host-env", help="diagnostic: the Python our FMUs' runtime uses in a non-Python host, "

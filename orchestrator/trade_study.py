@@ -50,11 +50,19 @@ METRIC_BAND = math.radians(1.0)
 
 @dataclass(frozen=True)
 class Tuning:
-    """One law with its parameter overrides (``controller.*`` names, SI or unit strings)."""
+    """One law with its parameter overrides (``controller.*`` names, SI or unit strings).
+
+    ``fmu``: a controller FMU of one's own instead of ours (a path; ``law`` is then its label in the
+    table, ``controller.law`` is not set, and the scenario's ``controller.*`` values, which are our law's,
+    are not given to it; ``parameters`` are its own, in the interface's names); ``mapping``: the
+    name-mapping file of that FMU when its names differ from the interface's (docs/scenarios.md).
+    """
 
     law: str
     name: str
     parameters: dict = field(default_factory=dict)
+    fmu: Optional[str] = None
+    mapping: Optional[str] = None
 
 
 @dataclass(frozen=True)
@@ -94,16 +102,24 @@ _NUMERIC = COLUMNS[4:]
 
 def _scenario(base: Scenario, tuning: Tuning, manoeuvre: Manoeuvre, seed: int) -> Scenario:
     params = dict(base.parameters)
+    if tuning.fmu is not None:  # the scenario's controller values are our law's
+        params = {k: v for k, v in params.items() if not k.startswith("controller.")}
     for name, a in zip(_ANGLES, manoeuvre.angles_deg):
         params[f"plant.{name}0"] = math.radians(a)
         params[f"estimator.{name}0"] = math.radians(a)
     for axis, w in zip(_AXES, manoeuvre.rates_deg_s):
         params[f"plant.w0_{axis}"] = math.radians(w)
-    params["controller.law"] = tuning.law
+    if tuning.fmu is None:
+        params["controller.law"] = tuning.law
     params.update(tuning.parameters)
+    own = {}
+    if tuning.fmu is not None:
+        own["replace"] = {"controller": str(Path(tuning.fmu).resolve())}
+        if tuning.mapping is not None:
+            own["mapping"] = {"controller": str(Path(tuning.mapping).resolve())}
     return base.with_overrides(name=f"trade-{tuning.law}-{tuning.name}-{manoeuvre.name}-seed{seed}",
                                parameters=params, seed=seed, stop_time=manoeuvre.stop_time,
-                               outputs=["plant.*", "controller.*"])
+                               outputs=["plant.*", "controller.*"], **own)
 
 
 def _row(tuning: Tuning, manoeuvre: Manoeuvre, seed: int, data: dict, dead_band: float) -> dict:
@@ -256,7 +272,7 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
     CosimError, ScenarioError
         A run that fails (the study is meaningless with a hole in it).
     """
-    from .experiment import build_system, json_ready
+    from .experiment import build_system, json_ready, name_mappings
     from .master import simulate
 
     if not is_number(seeds) or not isinstance(seeds, (int, np.integer)):
@@ -269,6 +285,10 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
         if not isinstance(items, (list, tuple)) or not items or not all(isinstance(i, kind) for i in items):
             raise ValueError(f"run_trade_study's {name} must be a non-empty sequence of {kind.__name__} "
                              f"(orchestrator.trade_study.{kind.__name__}), not {str(items)[:80]!r}")
+    labels = [(t.law, t.name) for t in tunings]
+    twice = sorted({f"{law} {name}" for law, name in labels if labels.count((law, name)) > 1})
+    if twice:
+        raise ValueError(f"run_trade_study's tunings hold {twice[0]} twice: give each law and tuning one entry")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_scenario(_SCENARIOS / "chapter6_fkeq.toml")
@@ -279,7 +299,11 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
                 scenario = _scenario(base, tuning, manoeuvre, seed)
                 system, options = build_system(scenario, fmu_dir)
                 result = simulate(system, options, outputs=scenario.outputs)
-                row = _row(tuning, manoeuvre, seed, result.as_dict(), METRIC_BAND)
+                data = result.as_dict()
+                ours = {theirs: name for name, theirs in name_mappings(scenario).items()}
+                if ours:  # a controller of one's own through its mapping: the figures read the interface's names
+                    data = {ours.get(k, k): v for k, v in data.items()}
+                row = _row(tuning, manoeuvre, seed, data, METRIC_BAND)
                 rows.append(row)
                 if log is not None:
                     log(f"{tuning.law:12s} {tuning.name:28s} {manoeuvre.name:9s} seed {seed}: settling "
@@ -295,7 +319,9 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
     doc = {
         "study": "airbearing trade-study (issue #20)",
         "seeds": list(range(1, seeds + 1)),
-        "tunings": [{"law": t.law, "tuning": t.name, "parameters": t.parameters} for t in tunings],
+        "tunings": [{"law": t.law, "tuning": t.name, "parameters": t.parameters,
+                     **({"fmu": str(t.fmu)} if t.fmu is not None else {}),
+                     **({"mapping": str(t.mapping)} if t.mapping is not None else {})} for t in tunings],
         "manoeuvres": [{"name": m.name, "angles_deg": list(m.angles_deg), "rates_deg_s": list(m.rates_deg_s),
                         "stop_time_s": m.stop_time} for m in manoeuvres],
         "definitions": "docs/laws.md: settling = first entry of all three errors into the 1 deg band of chapter 6 "

@@ -356,27 +356,12 @@ def test_a_controller_with_other_names_is_analysed_through_the_recorded_mapping(
     reads the recorded columns and probes the FMU through the mapping summary.json records, and identifies
     the law (slope -gain_angle / gain_rate = -0.2 1/s). summary.json says the loop's k_p, k_d, k_db are the
     built-in law's defaults, not this controller's."""
-    from pythonfmu.builder import FmuBuilder
+    from renamed_controller import build_renamed_pd
 
     from orchestrator.experiment import run_scenario
     from orchestrator.scenario import load_scenario
 
-    text = (_SOURCES / "ot_pd_controller.py").read_text()
-    text = (text.replace("class OtSaturatedPD", "class OtRenamedPD")
-            .replace('_ANGLES = ("phi", "theta", "psi")', '_ANGLES = ("att_roll", "att_pitch", "att_yaw")')
-            .replace('tuple(f"w_{x}" for x in _AXES) + tuple(f"{a}_ref" for a in _ANGLES)',
-                     'tuple(f"rate_{x}" for x in _AXES)')
-            .replace('getattr(self, a) - getattr(self, f"{a}_ref")', "getattr(self, a)")
-            .replace('getattr(self, f"w_{x}")', 'getattr(self, f"rate_{x}")')
-            .replace('Real(f"u_{x}"', 'Real(f"cmd_{x}"'))
-    script = tmp_path / "ot_renamed_pd.py"
-    script.write_text(text)
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path, project_files=[]))
-    sys.modules.pop("ot_renamed_pd", None)
-    names = tmp_path / "names.toml"
-    names.write_text("[variables]\n" + "".join(f'{o} = "{t}"\n' for o, t in (
-        ("phi", "att_roll"), ("theta", "att_pitch"), ("psi", "att_yaw"), ("w_x", "rate_x"), ("w_y", "rate_y"),
-        ("w_z", "rate_z"), ("u_x", "cmd_x"), ("u_y", "cmd_y"), ("u_z", "cmd_z"))))
+    fmu, names = build_renamed_pd(tmp_path, "OtRenamedPD")
     scenario_text = "\n".join(ln for ln in _SCENARIO.read_text().splitlines() if not ln.startswith('"controller.'))
     path = tmp_path / "renamed.toml"
     path.write_text(scenario_text + "\n")

@@ -353,29 +353,10 @@ def test_a_campaign_runs_a_replacement_through_its_name_mapping(built_fmus, fmu_
     interface's names and set under the replacement's (a varied gain changes the run), and the metrics read
     the commands under the interface's names (the valve firings come from controller.u_*)."""
     import dataclasses
-    import sys
-    from pathlib import Path
 
-    from pythonfmu.builder import FmuBuilder
+    from renamed_controller import build_renamed_pd
 
-    sources = Path(__file__).parent / "fmus_for_tests"
-    text = (sources / "ot_pd_controller.py").read_text()
-    text = (text.replace("class OtSaturatedPD", "class OtRenamedCampaignPD")
-            .replace('_ANGLES = ("phi", "theta", "psi")', '_ANGLES = ("att_roll", "att_pitch", "att_yaw")')
-            .replace('tuple(f"w_{x}" for x in _AXES) + tuple(f"{a}_ref" for a in _ANGLES)',
-                     'tuple(f"rate_{x}" for x in _AXES)')
-            .replace('getattr(self, a) - getattr(self, f"{a}_ref")', "getattr(self, a)")
-            .replace('getattr(self, f"w_{x}")', 'getattr(self, f"rate_{x}")')
-            .replace('Real(f"u_{x}"', 'Real(f"cmd_{x}"'))
-    script = tmp_path / "ot_renamed_campaign_pd.py"
-    script.write_text(text)
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path, project_files=[]))
-    sys.modules.pop("ot_renamed_campaign_pd", None)
-    names = tmp_path / "names.toml"
-    names.write_text("[variables]\n" + "".join(f'{o} = "{t}"\n' for o, t in (
-        ("phi", "att_roll"), ("theta", "att_pitch"), ("psi", "att_yaw"), ("w_x", "rate_x"), ("w_y", "rate_y"),
-        ("w_z", "rate_z"), ("u_x", "cmd_x"), ("u_y", "cmd_y"), ("u_z", "cmd_z"), ("k_p", "gain_angle"),
-        ("k_d", "gain_rate"))))
+    fmu, names = build_renamed_pd(tmp_path, "OtRenamedCampaignPD", gains=True)
     scenario = dataclasses.replace(
         SCENARIO, parameters={k: v for k, v in SCENARIO.parameters.items()
                               if not k.startswith("controller.") or k in ("controller.k_p", "controller.k_d")},

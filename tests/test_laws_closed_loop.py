@@ -162,6 +162,41 @@ def test_run_trade_study_names_a_wrong_argument(tmp_path):
     assert not (tmp_path / "t").exists()
 
 
+def test_the_trade_study_runs_a_controller_of_ones_own_through_its_mapping(built_fmus, fmu_dir, tmp_path, capsys):
+    """A lab's own controller in the trade study (it could compare only our laws): a saturated PD whose
+    names are not the interface's, with its name-mapping file, scored beside bang-bang on the same seed;
+    its firings come from its commands read through the mapping, and trade_study.json says what ran.
+    The command line refuses a mapping without its controller, one of our labels, and a missing file."""
+    import json
+
+    from renamed_controller import build_renamed_pd
+
+    from orchestrator.cli import main
+    from orchestrator.trade_study import MANOEUVRES, TUNINGS, Tuning, run_trade_study
+
+    fmu, names = build_renamed_pd(tmp_path, "OtTradeStudyPD")
+    mine = Tuning("lab_pd", "saturated", {"controller.gain_angle": 0.5}, fmu=str(fmu), mapping=str(names))
+    doc = run_trade_study(tmp_path / "t", seeds=1, tunings=[TUNINGS[0], mine], manoeuvres=[MANOEUVRES[2]],
+                          fmu_dir=fmu_dir)
+    rows = {r["law"]: r for r in doc["means"]}
+    assert set(rows) == {"bang_bang", "lab_pd"}
+    assert rows["lab_pd"]["firings"] > 0 and rows["lab_pd"]["gas_kg"] > 0.0
+    assert rows["lab_pd"]["firings"] != rows["bang_bang"]["firings"]
+    written = json.loads((tmp_path / "t" / "trade_study.json").read_text())
+    assert written["tunings"][1] == {"law": "lab_pd", "tuning": "saturated", "parameters": {"controller.gain_angle": 0.5},
+                                     "fmu": str(fmu), "mapping": str(names)}
+    with pytest.raises(ValueError, match=r"tunings hold bang_bang document twice"):
+        run_trade_study(tmp_path / "u", seeds=1, tunings=[TUNINGS[0], TUNINGS[0]], manoeuvres=[MANOEUVRES[2]])
+    for argv, message in (
+            (["--mapping", f"other={names}"], "--mapping other=...: no --controller other=PATH.fmu to map"),
+            (["--controller", f"pwpf={fmu}"], "--controller pwpf=...: pwpf is one of our laws' labels"),
+            (["--controller", f"lab={tmp_path / 'none.fmu'}"], f"--controller lab={tmp_path / 'none.fmu'}: no such FMU")):
+        code = main(["trade-study", "--seeds", "1", "--out", str(tmp_path / "cli"), *argv])
+        err = capsys.readouterr().err
+        assert code in (1, 2) and err.startswith(f"airbearing: error: {message}"), err
+    assert not (tmp_path / "cli").exists()
+
+
 def test_cli_simulate_a_law_scenario_records_gas_in_the_summary(built_fmus, fmu_dir, tmp_path, capsys):
     import json
 

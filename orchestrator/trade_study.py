@@ -33,7 +33,7 @@ import numpy as np
 
 from fmus.errors import is_number, is_path
 
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, ScenarioError, load_scenario
 
 __all__ = ["Tuning", "Manoeuvre", "TUNINGS", "MANOEUVRES", "COLUMNS", "GAS_SAVING_GOAL", "METRIC_BAND", "run_trade_study",
            "goal_check"]
@@ -289,9 +289,17 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
     twice = sorted({f"{law} {name}" for law, name in labels if labels.count((law, name)) > 1})
     if twice:
         raise ValueError(f"run_trade_study's tunings hold {twice[0]} twice: give each law and tuning one entry")
+    base = load_scenario(_SCENARIOS / "chapter6_fkeq.toml")
+    for tuning in tunings:  # a controller of one's own that cannot stand in is refused before any run
+        if tuning.fmu is not None:
+            try:
+                build_system(_scenario(base, tuning, manoeuvres[0], 1), fmu_dir)
+            except ScenarioError as exc:
+                hint = (f"; in the trade study its name-mapping file is --mapping {tuning.law}=names.toml "
+                        "(Tuning(mapping=...))" if tuning.mapping is None and "name-mapping file" in str(exc) else "")
+                raise ScenarioError(f"controller {tuning.law} ({tuning.fmu}): {exc}{hint}") from None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    base = load_scenario(_SCENARIOS / "chapter6_fkeq.toml")
     rows = []
     for tuning in tunings:
         for manoeuvre in manoeuvres:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -172,6 +173,7 @@ def test_the_trade_study_runs_a_controller_of_ones_own_through_its_mapping(built
     from renamed_controller import build_renamed_pd
 
     from orchestrator.cli import main
+    from orchestrator.scenario import ScenarioError
     from orchestrator.trade_study import MANOEUVRES, TUNINGS, Tuning, run_trade_study
 
     fmu, names = build_renamed_pd(tmp_path, "OtTradeStudyPD")
@@ -185,6 +187,13 @@ def test_the_trade_study_runs_a_controller_of_ones_own_through_its_mapping(built
     written = json.loads((tmp_path / "t" / "trade_study.json").read_text())
     assert written["tunings"][1] == {"law": "lab_pd", "tuning": "saturated", "parameters": {"controller.gain_angle": 0.5},
                                      "fmu": str(fmu), "mapping": str(names)}
+    unmapped = Tuning("lab_pd", "no mapping", fmu=str(fmu))
+    with pytest.raises(ScenarioError, match=rf"^controller lab_pd \({re.escape(str(fmu))}\): component 'controller' "
+                                            r"\(OtTradeStudyPD\), the replacement, has none of the connected variables "
+                                            r".*; in the trade study its name-mapping file is --mapping lab_pd=names.toml"):
+        run_trade_study(tmp_path / "unmapped", seeds=1, tunings=[TUNINGS[0], unmapped], manoeuvres=[MANOEUVRES[2]],
+                        fmu_dir=fmu_dir)
+    assert not (tmp_path / "unmapped").exists()  # refused before any run
     with pytest.raises(ValueError, match=r"tunings hold bang_bang document twice"):
         run_trade_study(tmp_path / "u", seeds=1, tunings=[TUNINGS[0], TUNINGS[0]], manoeuvres=[MANOEUVRES[2]])
     for argv, message in (

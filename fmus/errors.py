@@ -21,6 +21,7 @@ __all__ = [
     "require_nonnegative",
     "require_choice",
     "is_number",
+    "is_whole",
     "is_flag",
     "is_path",
 ]
@@ -56,6 +57,11 @@ def is_number(value: object) -> bool:
     """Whether ``value`` is a number an option can take: an int or a float, numpy's too, but not a bool
     (``True`` is an int to Python)."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def is_whole(value: object) -> bool:
+    """Whether ``value`` is a whole number: an int (numpy's too), not a bool or a float."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
 def is_flag(value: object) -> bool:

@@ -778,7 +778,7 @@ def _flipped_gyro_axes(fit, fits) -> Optional[str]:
         return None
     scales, se = fit
     negative = [int(i) for i in np.flatnonzero(_clearly_negative(scales, se))]
-    positive = [i for i in range(3) if scales[i] > 0.25 and scales[i] - 3.0 * se[i] > 0.0]
+    positive = [int(i) for i in np.flatnonzero(_clearly_negative(-scales, se))]  # clearly of the gyro's sign
     if not negative or not positive or len(negative) + len(positive) < 3:
         return None
     for sensor in fits:

@@ -99,15 +99,20 @@ def scenario_outputs(scenario: Scenario, mappings: Optional[dict] = None) -> Opt
     """The recorded outputs of a scenario under its name mappings (None: every output, ``"*"``); ``mappings``
     (component -> its mapping file's table) when read already."""
     if mappings is None:
-        mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+        mappings = _mapping_tables(scenario)
     outputs = [_map_name(o, mappings) if not o.endswith(".*") and o != "*" else o for o in scenario.outputs]
     return None if outputs == ["*"] else outputs
 
 
-def name_mappings(scenario: Scenario) -> dict[str, str]:
+def _mapping_tables(scenario: Scenario) -> dict[str, dict[str, str]]:
+    """Component -> its name-mapping file's table (interface name -> the replacement's), as read."""
+    return {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+
+
+def name_mappings(scenario: Scenario, tables: Optional[dict] = None) -> dict[str, str]:
     """The scenario's name mappings as ``"component.interface_name" -> "component.their_name"`` (only the names
-    that differ; empty without a ``[mapping]``)."""
-    tables = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+    that differ; empty without a ``[mapping]``); ``tables`` (:func:`_mapping_tables`) when read already."""
+    tables = _mapping_tables(scenario) if tables is None else tables
     return {f"{c}.{ours}": f"{c}.{theirs}" for c, table in tables.items() for ours, theirs in table.items()
             if ours != theirs}
 
@@ -166,7 +171,7 @@ def resolve_system(scenario: Scenario, fmu_dir: Optional[Path] = None) -> Resolv
     """
     from .seeds import assign_seeds, primary_seed
 
-    mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+    mappings = _mapping_tables(scenario)
     order = scenario.order
     folders: list = []
     if scenario.system == "reference":
@@ -506,7 +511,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
     isolated = apply_isolation(system, isolate)
     if step_timeout is not None:
         options = _replace(options, step_timeout=float(step_timeout))
-    mappings = {name: _read_mapping(scenario.resolve(p)) for name, p in scenario.mapping.items()}
+    mappings = _mapping_tables(scenario)
     outputs = scenario_outputs(scenario, mappings)
     csv_path = out_dir / result_file_name(results_format)
     for other in RESULT_FORMATS:  # the folder holds one run: no results file of an earlier run beside ours
@@ -559,7 +564,7 @@ def _run_resolved(scenario, resolved, out_dir, progress, plots, isolate, step_ti
         "results_format": results_format,
     }
     results_csv = str(csv_path) if results_format == "csv" else None
-    inverse = {f"{c}.{theirs}": f"{c}.{ours}" for c, m in mappings.items() for ours, theirs in m.items()}
+    inverse = {theirs: ours for ours, theirs in name_mappings(scenario, mappings).items()}
     figures = LoopSummary(k_db, after=scenario.steady_after) if loop else GenericSummary()
     plot_data = PlotData(options.start_time, options.stop_time, loop=loop) if plots else None
     extent = _Extent()

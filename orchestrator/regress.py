@@ -88,6 +88,8 @@ _HERE = Path(__file__).resolve().parent
 _PROJECT_ROOT = _HERE.parent
 #: largest difference of the time column between baseline and run (s)
 TIME_TOLERANCE = 1e-9
+#: how a signal's check that could not compare its rows (other rows than the baseline's) begins its note
+_ROWS_DIFFER = "not the same rows"
 
 
 class RegressionError(AirbearingError, RuntimeError):
@@ -540,7 +542,7 @@ def _compare_signal(case: RegressionCase, col: str, now_t, now_v, base_t, base_v
     nt, nv = now_t[rows], now_v[rows]
     if len(nt) != len(base_t) or (len(nt) and float(np.max(np.abs(nt - base_t))) > TIME_TOLERANCE):
         return Check(case.name, "signal", col, f"{len(base_t)} rows", f"{len(nt)} rows", None, label, False,
-                     note=f"not the same rows (every {rule.every}th, {nt[0] if len(nt) else '-'} .. "
+                     note=f"{_ROWS_DIFFER} (every {rule.every}th, {nt[0] if len(nt) else '-'} .. "
                           f"{nt[-1] if len(nt) else '-'} s); run --update if the change is meant")
     keep = np.ones(len(nt), dtype=bool)
     if rule.window is not None:
@@ -666,22 +668,23 @@ def compare_case(case: RegressionCase, run: CaseRun, baseline: Optional[Baseline
 def _one_check_per_row_change(checks: list[Check]) -> list[Check]:
     """The signals whose rows differ from the baseline's the same way (a changed step or stop time, a
     hand-edited time column) as one failed check naming them, not one per signal: one cause, one line."""
+    def key(c: Check):
+        return (c.baseline, c.now, c.note) if c.kind == "signal" and c.note.startswith(_ROWS_DIFFER) else None
+
     groups: dict = {}
     for c in checks:
-        if c.kind == "signal" and c.delta is None and c.note.startswith("not the same rows"):
-            groups.setdefault((c.baseline, c.now, c.note), []).append(c)
-    merged = {id(g[0]): g for g in groups.values() if len(g) > 1}
-    gone = {id(c) for g in merged.values() for c in g[1:]}
+        if key(c) is not None:
+            groups.setdefault(key(c), []).append(c)
     out = []
     for c in checks:
-        if id(c) in gone:
+        group = groups.pop(key(c), None) if key(c) is not None else [c]
+        if group is None:  # merged into the first of its group
             continue
-        g = merged.get(id(c))
-        if g is not None:
-            names = [x.quantity for x in g]
+        if len(group) > 1:
+            names = [x.quantity for x in group]
             shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
             c = replace(c, quantity=f"{len(names)} signals ({shown})",
-                        tolerance=g[0].tolerance if all(x.tolerance == g[0].tolerance for x in g) else "-")
+                        tolerance=c.tolerance if all(x.tolerance == c.tolerance for x in group) else "-")
         out.append(c)
     return out
 

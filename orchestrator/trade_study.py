@@ -31,7 +31,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from fmus.errors import is_number, is_path
+from fmus.errors import is_path, is_whole
 
 from .scenario import Scenario, ScenarioError, load_scenario
 
@@ -102,21 +102,20 @@ _NUMERIC = COLUMNS[4:]
 
 def _scenario(base: Scenario, tuning: Tuning, manoeuvre: Manoeuvre, seed: int) -> Scenario:
     params = dict(base.parameters)
-    if tuning.fmu is not None:  # the scenario's controller values are our law's
+    own = {}
+    if tuning.fmu is None:
+        params["controller.law"] = tuning.law
+    else:  # one's own controller in ours' place; the scenario's controller values are our law's
         params = {k: v for k, v in params.items() if not k.startswith("controller.")}
+        own["replace"] = {"controller": str(Path(tuning.fmu).resolve())}
+        if tuning.mapping is not None:
+            own["mapping"] = {"controller": str(Path(tuning.mapping).resolve())}
     for name, a in zip(_ANGLES, manoeuvre.angles_deg):
         params[f"plant.{name}0"] = math.radians(a)
         params[f"estimator.{name}0"] = math.radians(a)
     for axis, w in zip(_AXES, manoeuvre.rates_deg_s):
         params[f"plant.w0_{axis}"] = math.radians(w)
-    if tuning.fmu is None:
-        params["controller.law"] = tuning.law
     params.update(tuning.parameters)
-    own = {}
-    if tuning.fmu is not None:
-        own["replace"] = {"controller": str(Path(tuning.fmu).resolve())}
-        if tuning.mapping is not None:
-            own["mapping"] = {"controller": str(Path(tuning.mapping).resolve())}
     return base.with_overrides(name=f"trade-{tuning.law}-{tuning.name}-{manoeuvre.name}-seed{seed}",
                                parameters=params, seed=seed, stop_time=manoeuvre.stop_time,
                                outputs=["plant.*", "controller.*"], **own)
@@ -275,7 +274,7 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
     from .experiment import build_system, json_ready, name_mappings
     from .master import simulate
 
-    if not is_number(seeds) or not isinstance(seeds, (int, np.integer)):
+    if not is_whole(seeds):
         raise ValueError(f"--seeds {seeds!r}: a whole number of seeds is needed")
     if seeds < 1:
         raise ValueError(f"--seeds {seeds}: at least 1 seed is needed")
@@ -302,14 +301,15 @@ def run_trade_study(out_dir: Path, seeds: int = 2, tunings: Sequence[Tuning] = T
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     for tuning in tunings:
+        # a controller of one's own through its mapping: the figures read the interface's names
+        ours = {theirs: name for name, theirs in name_mappings(_scenario(base, tuning, manoeuvres[0], 1)).items()}
         for manoeuvre in manoeuvres:
             for seed in range(1, seeds + 1):
                 scenario = _scenario(base, tuning, manoeuvre, seed)
                 system, options = build_system(scenario, fmu_dir)
                 result = simulate(system, options, outputs=scenario.outputs)
                 data = result.as_dict()
-                ours = {theirs: name for name, theirs in name_mappings(scenario).items()}
-                if ours:  # a controller of one's own through its mapping: the figures read the interface's names
+                if ours:
                     data = {ours.get(k, k): v for k, v in data.items()}
                 row = _row(tuning, manoeuvre, seed, data, METRIC_BAND)
                 rows.append(row)

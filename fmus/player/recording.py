@@ -349,13 +349,15 @@ def read_recording_csv(path: Union[str, Path]) -> Recording:
     meta, columns, skip = _header(path)
     missing = [c for c in _REQUIRED if c not in columns]
     if missing:
-        folded = {c.lower().replace(" ", "_").replace("-", "_"): c for c in columns}
+        def fold(name: str) -> str:
+            return name.lower().replace(" ", "_").replace("-", "_")
+
+        folded = {fold(c): c for c in columns}
         near = [f"{folded[m]} -> {m}" for m in missing if m in folded]
         hint = f" (the names are lower case with '_': {', '.join(near[:3])}{', ...' if len(near) > 3 else ''})" \
             if near else ""
         # "gyro_x [deg/s]", "acc_x (g)": a unit written into the name
-        bare = {re.sub(r"\s*[\[(].*[\])]\s*$", "", c).strip().lower().replace(" ", "_").replace("-", "_"): c
-                for c in columns}
+        bare = {fold(re.sub(r"\s*[\[(].*[\])]\s*$", "", c).strip()): c for c in columns}
         with_unit = [f"{bare[m]} -> {m}" for m in missing if m in bare and bare[m] != m and m not in folded]
         if with_unit:
             hint += (f" (a unit is not part of a column's name: {', '.join(with_unit[:3])}"

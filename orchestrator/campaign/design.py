@@ -19,7 +19,7 @@ import numpy as np
 from ..scenario import QUANTITY_UNITS, Scenario, parse_quantity
 from ..seeds import SEED_MAX
 
-from fmus.errors import AirbearingError, is_flag, is_number
+from fmus.errors import AirbearingError, is_flag, is_whole
 
 __all__ = ["CampaignError", "Variation", "RunSpec", "parse_vary", "make_design", "parse_value", "MAX_RUNS"]
 
@@ -189,11 +189,6 @@ def _check_points(spec: str, n: int, max_points: int) -> None:
     if n > max_points:
         raise CampaignError(f"--vary {spec!r}: {n} points are more than a campaign holds (--max-runs {max_points}); "
                             "raise --max-runs if you mean it")
-
-
-def is_whole(value: object) -> bool:
-    """An int (numpy's too), not a bool or a float."""
-    return is_number(value) and isinstance(value, (int, np.integer))
 
 
 def check_variations(variations: object) -> None:

@@ -21,12 +21,12 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from fmus.errors import is_flag, is_number, is_path
+from fmus.errors import is_flag, is_number, is_path, is_whole
 
 from ..experiment import json_ready, parameter_value
 from ..scenario import Scenario, ScenarioError
 from . import shipping
-from .design import CampaignError, RunSpec, Variation, check_variations, is_whole
+from .design import CampaignError, RunSpec, Variation, check_variations
 from .journal import Journal, iter_journal
 from .report import plots as make_plots
 from .report import statistics, write_tables
